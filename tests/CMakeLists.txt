@@ -1,0 +1,30 @@
+find_package(doctest REQUIRED)
+include(doctest)
+
+# vigt_test(<name> SOURCES ... DEPS ... [LABELS ...]): one doctest executable; every TEST_CASE
+# becomes its own CTest test (doctest_discover_tests), so `ctest -R op/add` runs one case.
+add_library(vigt_test_main OBJECT doctest_main.cpp)
+target_link_libraries(vigt_test_main PUBLIC doctest::doctest)
+target_compile_definitions(vigt_test_main PUBLIC VIGT_SHARED_DEFAULT="${VIGT_SHARED_DIR}")
+
+function(vigt_test name)
+  cmake_parse_arguments(ARG "" "" "SOURCES;DEPS;LABELS" ${ARGN})
+  add_executable(${name} ${ARG_SOURCES} $<TARGET_OBJECTS:vigt_test_main>)
+  target_link_libraries(${name} PRIVATE ${ARG_DEPS} doctest::doctest)
+  target_compile_definitions(${name} PRIVATE VIGT_SHARED_DEFAULT="${VIGT_SHARED_DIR}")
+  target_include_directories(${name} PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
+  vigt_target_warnings(${name})
+  set(props)
+  if(ARG_LABELS)
+    set(props PROPERTIES LABELS "${ARG_LABELS}")
+  endif()
+  doctest_discover_tests(${name} ${props})
+endfunction()
+
+# Each folder of tests adds its executables; a file tests/<area>/CMakeLists.txt is picked up here.
+file(GLOB test_dirs LIST_DIRECTORIES true CONFIGURE_DEPENDS "${CMAKE_CURRENT_SOURCE_DIR}/*")
+foreach(dir IN LISTS test_dirs)
+  if(IS_DIRECTORY "${dir}" AND EXISTS "${dir}/CMakeLists.txt")
+    add_subdirectory("${dir}")
+  endif()
+endforeach()
