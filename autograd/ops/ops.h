@@ -1,0 +1,7 @@
+#pragma once
+// Every differentiable op, in one include.
+#include "autograd/engine.h"
+#include "autograd/grad_mode.h"
+#include "autograd/ops/elementwise.h"
+#include "autograd/ops/reduce.h"
+#include "autograd/ops/view_ops.h"

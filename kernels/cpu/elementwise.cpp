@@ -1,0 +1,224 @@
+#include "kernels/cpu/elementwise.h"
+
+#include <cmath>
+
+#include "tensor/strided_loop.h"
+#include "tensor/view.h"
+
+namespace vigt::cpu {
+
+namespace {
+
+template <typename T>
+struct Unary {
+  static T forward(UnaryOp op, T x) {
+    switch (op) {
+      case UnaryOp::neg: return -x;
+      case UnaryOp::exp: return std::exp(x);
+      case UnaryOp::log: return std::log(x);
+      case UnaryOp::sqrt: return std::sqrt(x);
+      case UnaryOp::rsqrt: return T(1) / std::sqrt(x);
+      case UnaryOp::abs: return std::abs(x);
+      case UnaryOp::relu: return x > T(0) ? x : T(0);
+      case UnaryOp::gelu: return T(0.5) * x * (T(1) + std::erf(x * T(M_SQRT1_2)));
+      case UnaryOp::sigmoid: return x >= T(0) ? T(1) / (T(1) + std::exp(-x)) : std::exp(x) / (T(1) + std::exp(x));
+      case UnaryOp::tanh: return std::tanh(x);
+      // log(1 + e^x) = max(x, 0) + log1p(e^-|x|): never overflows.
+      case UnaryOp::softplus: return std::max(x, T(0)) + std::log1p(std::exp(-std::abs(x)));
+      case UnaryOp::sin: return std::sin(x);
+      case UnaryOp::cos: return std::cos(x);
+      case UnaryOp::square: return x * x;
+    }
+    return x;
+  }
+  // dy/dx, given x and y = f(x).
+  static T derivative(UnaryOp op, T x, T y) {
+    switch (op) {
+      case UnaryOp::neg: return T(-1);
+      case UnaryOp::exp: return y;
+      case UnaryOp::log: return T(1) / x;
+      case UnaryOp::sqrt: return T(0.5) / y;
+      case UnaryOp::rsqrt: return T(-0.5) * y * y * y;
+      case UnaryOp::abs: return x > T(0) ? T(1) : (x < T(0) ? T(-1) : T(0));
+      case UnaryOp::relu: return x > T(0) ? T(1) : T(0);
+      // d/dx [x Phi(x)] = Phi(x) + x phi(x)
+      case UnaryOp::gelu: return T(0.5) * (T(1) + std::erf(x * T(M_SQRT1_2))) + x * T(0.5 * M_2_SQRTPI * M_SQRT1_2) * std::exp(T(-0.5) * x * x);
+      case UnaryOp::sigmoid: return y * (T(1) - y);
+      case UnaryOp::tanh: return T(1) - y * y;
+      case UnaryOp::softplus: return Unary<T>::forward(UnaryOp::sigmoid, x);
+      case UnaryOp::sin: return std::cos(x);
+      case UnaryOp::cos: return -std::sin(x);
+      case UnaryOp::square: return T(2) * x;
+    }
+    return T(0);
+  }
+};
+
+template <typename T>
+T binary_value(BinaryOp op, T a, T b) {
+  switch (op) {
+    case BinaryOp::add: return a + b;
+    case BinaryOp::sub: return a - b;
+    case BinaryOp::mul: return a * b;
+    case BinaryOp::div: return a / b;
+    case BinaryOp::pow: return std::pow(a, b);
+    case BinaryOp::maximum: return a > b || a != a ? a : b;  // NaN propagates
+    case BinaryOp::minimum: return a < b || a != a ? a : b;
+  }
+  return a;
+}
+
+template <typename T>
+bool compare_value(CompareOp op, T a, T b) {
+  switch (op) {
+    case CompareOp::eq: return a == b;
+    case CompareOp::ne: return a != b;
+    case CompareOp::lt: return a < b;
+    case CompareOp::le: return a <= b;
+    case CompareOp::gt: return a > b;
+    case CompareOp::ge: return a >= b;
+  }
+  return false;
+}
+
+void check_same_shape(const char* op, std::initializer_list<const Tensor*> ts) {
+  const Tensor& first = **ts.begin();
+  for (const Tensor* t : ts)
+    if (t->shape() != first.shape())
+      throw std::invalid_argument(std::string(op) + ": operand shapes " + shape_str(t->shape()) + " and " + shape_str(first.shape()) + " differ (broadcast with view::expand first)");
+}
+
+}  // namespace
+
+const char* unary_name(UnaryOp op) {
+  static const char* names[] = {"neg", "exp", "log", "sqrt", "rsqrt", "abs", "relu", "gelu", "sigmoid", "tanh", "softplus", "sin", "cos", "square"};
+  return names[int(op)];
+}
+
+const char* binary_name(BinaryOp op) {
+  static const char* names[] = {"add", "sub", "mul", "div", "pow", "maximum", "minimum"};
+  return names[int(op)];
+}
+
+void unary(UnaryOp op, const Tensor& x, const Tensor& out) {
+  check_same_shape(unary_name(op), {&x, &out});
+  VIGT_DISPATCH_FLOATING(x.dtype(), unary_name(op), [&] {
+    for_each_strided(out.shape(), {&out.strides(), &x.strides()}, std::tuple<scalar_t*, scalar_t*>{out.data<scalar_t>(), x.data<scalar_t>()},
+                     [op](auto p, int64_t n, auto s) {
+                       auto [o, a] = p;
+                       for (int64_t i = 0; i < n; ++i) o[i * s[0]] = Unary<scalar_t>::forward(op, a[i * s[1]]);
+                     });
+  });
+}
+
+void unary_backward(UnaryOp op, const Tensor& grad_y, const Tensor& x, const Tensor& y, const Tensor& grad_x) {
+  check_same_shape(unary_name(op), {&grad_y, &x, &y, &grad_x});
+  VIGT_DISPATCH_FLOATING(x.dtype(), unary_name(op), [&] {
+    for_each_strided(grad_x.shape(), {&grad_x.strides(), &grad_y.strides(), &x.strides(), &y.strides()},
+                     std::tuple<scalar_t*, scalar_t*, scalar_t*, scalar_t*>{grad_x.data<scalar_t>(), grad_y.data<scalar_t>(), x.data<scalar_t>(), y.data<scalar_t>()},
+                     [op](auto p, int64_t n, auto s) {
+                       auto [gx, gy, xv, yv] = p;
+                       for (int64_t i = 0; i < n; ++i)
+                         gx[i * s[0]] = gy[i * s[1]] * Unary<scalar_t>::derivative(op, xv[i * s[2]], yv[i * s[3]]);
+                     });
+  });
+}
+
+void binary(BinaryOp op, const Tensor& a, const Tensor& b, const Tensor& out) {
+  check_same_shape(binary_name(op), {&a, &b, &out});
+  VIGT_DISPATCH_FLOATING(out.dtype(), binary_name(op), [&] {
+    for_each_strided(out.shape(), {&out.strides(), &a.strides(), &b.strides()},
+                     std::tuple<scalar_t*, scalar_t*, scalar_t*>{out.data<scalar_t>(), a.data<scalar_t>(), b.data<scalar_t>()},
+                     [op](auto p, int64_t n, auto s) {
+                       auto [o, x, y] = p;
+                       // The common cases get their own loops so the compiler vectorises them.
+                       if (s[0] == 1 && s[1] == 1 && s[2] == 1 && op == BinaryOp::add) {
+                         for (int64_t i = 0; i < n; ++i) o[i] = x[i] + y[i];
+                       } else if (s[0] == 1 && s[1] == 1 && s[2] == 1 && op == BinaryOp::mul) {
+                         for (int64_t i = 0; i < n; ++i) o[i] = x[i] * y[i];
+                       } else {
+                         for (int64_t i = 0; i < n; ++i) o[i * s[0]] = binary_value(op, x[i * s[1]], y[i * s[2]]);
+                       }
+                     });
+  });
+}
+
+void compare(CompareOp op, const Tensor& a, const Tensor& b, const Tensor& out) {
+  check_same_shape("compare", {&a, &b, &out});
+  if (a.dtype() != b.dtype()) throw std::invalid_argument("compare: operands of different dtypes");
+  VIGT_DISPATCH_ALL(a.dtype(), "compare", [&] {
+    using In = scalar_t;
+    VIGT_DISPATCH_ALL(out.dtype(), "compare", [&] {
+      for_each_strided(out.shape(), {&out.strides(), &a.strides(), &b.strides()},
+                       std::tuple<scalar_t*, In*, In*>{out.data<scalar_t>(), a.data<In>(), b.data<In>()},
+                       [op](auto p, int64_t n, auto s) {
+                         auto [o, x, y] = p;
+                         for (int64_t i = 0; i < n; ++i) o[i * s[0]] = scalar_t(compare_value(op, x[i * s[1]], y[i * s[2]]));
+                       });
+    });
+  });
+}
+
+void clamp(const Tensor& x, double lo, double hi, const Tensor& out) {
+  check_same_shape("clamp", {&x, &out});
+  VIGT_DISPATCH_FLOATING(x.dtype(), "clamp", [&] {
+    const scalar_t l = scalar_t(lo), h = scalar_t(hi);
+    for_each_strided(out.shape(), {&out.strides(), &x.strides()}, std::tuple<scalar_t*, scalar_t*>{out.data<scalar_t>(), x.data<scalar_t>()},
+                     [l, h](auto p, int64_t n, auto s) {
+                       auto [o, a] = p;
+                       for (int64_t i = 0; i < n; ++i) {
+                         const scalar_t v = a[i * s[1]];
+                         o[i * s[0]] = v < l ? l : (v > h ? h : v);  // NaN stays NaN
+                       }
+                     });
+  });
+}
+
+void clamp_backward(const Tensor& grad_y, const Tensor& x, double lo, double hi, const Tensor& grad_x) {
+  check_same_shape("clamp", {&grad_y, &x, &grad_x});
+  VIGT_DISPATCH_FLOATING(x.dtype(), "clamp", [&] {
+    const scalar_t l = scalar_t(lo), h = scalar_t(hi);
+    for_each_strided(grad_x.shape(), {&grad_x.strides(), &grad_y.strides(), &x.strides()},
+                     std::tuple<scalar_t*, scalar_t*, scalar_t*>{grad_x.data<scalar_t>(), grad_y.data<scalar_t>(), x.data<scalar_t>()},
+                     [l, h](auto p, int64_t n, auto s) {
+                       auto [gx, gy, a] = p;
+                       for (int64_t i = 0; i < n; ++i) {
+                         const scalar_t v = a[i * s[2]];
+                         gx[i * s[0]] = (v >= l && v <= h) ? gy[i * s[1]] : scalar_t(0);
+                       }
+                     });
+  });
+}
+
+void where(const Tensor& cond, const Tensor& a, const Tensor& b, const Tensor& out) {
+  check_same_shape("where", {&cond, &a, &b, &out});
+  Tensor c = cond.dtype() == DType::u8 ? cond : Tensor();
+  if (!c.defined()) {  // any dtype: nonzero = true
+    c = empty(cond.shape(), DType::u8);
+    Tensor zero = view::expand(zeros({}, cond.dtype()), cond.shape());
+    compare(CompareOp::ne, cond, zero, c);
+  }
+  VIGT_DISPATCH_ALL(out.dtype(), "where", [&] {
+    for_each_strided(out.shape(), {&out.strides(), &c.strides(), &a.strides(), &b.strides()},
+                     std::tuple<scalar_t*, uint8_t*, scalar_t*, scalar_t*>{out.data<scalar_t>(), c.data<uint8_t>(), a.data<scalar_t>(), b.data<scalar_t>()},
+                     [](auto p, int64_t n, auto s) {
+                       auto [o, m, x, y] = p;
+                       for (int64_t i = 0; i < n; ++i) o[i * s[0]] = m[i * s[1]] ? x[i * s[2]] : y[i * s[3]];
+                     });
+  });
+}
+
+void axpby(double alpha, const Tensor& a, double beta, const Tensor& b, const Tensor& out) {
+  check_same_shape("axpby", {&a, &b, &out});
+  VIGT_DISPATCH_FLOATING(out.dtype(), "axpby", [&] {
+    const scalar_t al = scalar_t(alpha), be = scalar_t(beta);
+    for_each_strided(out.shape(), {&out.strides(), &a.strides(), &b.strides()},
+                     std::tuple<scalar_t*, scalar_t*, scalar_t*>{out.data<scalar_t>(), a.data<scalar_t>(), b.data<scalar_t>()},
+                     [al, be](auto p, int64_t n, auto s) {
+                       auto [o, x, y] = p;
+                       for (int64_t i = 0; i < n; ++i) o[i * s[0]] = al * x[i * s[1]] + be * y[i * s[2]];
+                     });
+  });
+}
+
+}  // namespace vigt::cpu

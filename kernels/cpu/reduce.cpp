@@ -1,0 +1,96 @@
+#include "kernels/cpu/reduce.h"
+
+#include <omp.h>
+
+#include <algorithm>
+#include <limits>
+
+#include "tensor/view.h"
+
+namespace vigt::cpu {
+
+namespace {
+
+template <typename T, typename Acc>
+void reduce_typed(ReduceOp op, const Tensor& x, const std::vector<bool>& reduced, const Tensor& out) {
+  // Kept dims index the output; reduced dims are walked for each output element.
+  Shape kept_shape, kept_x_strides, kept_out_strides, red_shape, red_strides;
+  for (int64_t d = 0; d < x.dim(); ++d) {
+    if (reduced[d]) {
+      if (x.shape()[d] != 1) { red_shape.push_back(x.shape()[d]); red_strides.push_back(x.strides()[d]); }
+    } else {
+      kept_shape.push_back(x.shape()[d]);
+      kept_x_strides.push_back(x.strides()[d]);
+      kept_out_strides.push_back(out.strides()[d]);
+    }
+  }
+  // Innermost reduced dim last; merge nothing here - the shapes are small lists.
+  const int64_t n_out = shape_numel(kept_shape), n_red = shape_numel(red_shape);
+  const int64_t nr = int64_t(red_shape.size()), nk = int64_t(kept_shape.size());
+  const T* xp = x.data<T>();
+  T* op_ = out.data<T>();
+  const Acc init = op == ReduceOp::sum ? Acc(0) : (op == ReduceOp::max ? -std::numeric_limits<Acc>::infinity() : std::numeric_limits<Acc>::infinity());
+
+  auto reduce_one = [&](int64_t o) {
+    int64_t xoff = 0, ooff = 0, rest = o;
+    for (int64_t d = nk - 1; d >= 0; --d) {
+      const int64_t i = rest % kept_shape[d];
+      rest /= kept_shape[d];
+      xoff += i * kept_x_strides[d];
+      ooff += i * kept_out_strides[d];
+    }
+    Acc acc = init;
+    bool nan = false;
+    if (nr == 0) {
+      acc = Acc(xp[xoff]);
+    } else {
+      std::vector<int64_t> idx(nr, 0);
+      const int64_t inner = red_shape[nr - 1], inner_stride = red_strides[nr - 1];
+      for (int64_t done = 0; done < n_red; done += inner) {
+        int64_t off = xoff;
+        for (int64_t d = 0; d < nr - 1; ++d) off += idx[d] * red_strides[d];
+        const T* p = xp + off;
+        if (op == ReduceOp::sum) {
+          for (int64_t i = 0; i < inner; ++i) acc += Acc(p[i * inner_stride]);
+        } else {
+          for (int64_t i = 0; i < inner; ++i) {
+            const Acc v = Acc(p[i * inner_stride]);
+            nan = nan || v != v;
+            acc = op == ReduceOp::max ? std::max(acc, v) : std::min(acc, v);
+          }
+        }
+        for (int64_t d = nr - 2; d >= 0; --d) {
+          if (++idx[d] < red_shape[d]) break;
+          idx[d] = 0;
+        }
+      }
+    }
+    op_[ooff] = nan ? std::numeric_limits<T>::quiet_NaN() : T(acc);
+  };
+
+  if (n_out * std::max<int64_t>(n_red, 1) >= 32768 && n_out > 1 && !omp_in_parallel()) {
+#pragma omp parallel for schedule(static)
+    for (int64_t o = 0; o < n_out; ++o) reduce_one(o);
+  } else {
+    for (int64_t o = 0; o < n_out; ++o) reduce_one(o);
+  }
+}
+
+}  // namespace
+
+void reduce(ReduceOp op, const Tensor& x, const std::vector<int64_t>& dims, const Tensor& out) {
+  std::vector<bool> reduced(x.dim(), false);
+  for (int64_t d : dims) reduced[wrap_dim(d, x.dim(), "reduce")] = true;
+  Shape expected = x.shape();
+  for (int64_t d = 0; d < x.dim(); ++d)
+    if (reduced[d]) expected[d] = 1;
+  if (out.shape() != expected)
+    throw std::invalid_argument("reduce: output shape " + shape_str(out.shape()) + ", expected " + shape_str(expected));
+  if (x.numel() == 0 && op != ReduceOp::sum) throw std::invalid_argument("reduce: max/min of an empty tensor");
+  VIGT_DISPATCH_FLOATING(x.dtype(), "reduce", [&] {
+    using Acc = double;
+    reduce_typed<scalar_t, Acc>(op, x, reduced, out);
+  });
+}
+
+}  // namespace vigt::cpu

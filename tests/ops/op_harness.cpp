@@ -1,0 +1,161 @@
+#include "op_harness.h"
+
+#include <cmath>
+#include <functional>
+#include <sstream>
+
+#include "autograd/ops/ops.h"
+#include "tensor/random.h"
+#include "tensor/view.h"
+
+namespace vigt::test {
+
+namespace {
+
+uint64_t seed_of(const OpCase& c) { return c.seed ? c.seed : std::hash<std::string>{}(c.name) | 1; }
+
+// The same values in a strided layout: a transposed view (all dims reversed) of a buffer that also
+// skips every other element of its last dim.
+Tensor noncontiguous_copy(const Tensor& t) {
+  const int64_t n = t.dim();
+  Shape rev(t.shape().rbegin(), t.shape().rend());
+  rev.push_back(2);
+  Tensor buffer = zeros(rev, t.dtype());
+  Tensor strided = view::select(buffer, -1, 1);  // rev shape, strides doubled
+  std::vector<int64_t> back(n);
+  for (int64_t i = 0; i < n; ++i) back[i] = n - 1 - i;
+  Tensor v = view::permute(strided, back);  // t's shape, reversed strides
+  copy_into(v, t);
+  return v;
+}
+
+double flat_value(const std::vector<double>& v, size_t i) { return v[i]; }
+
+}  // namespace
+
+std::vector<Tensor> make_inputs(const OpCase& c, DType dtype, bool with_grad) {
+  Generator gen(seed_of(c));
+  std::vector<Tensor> ins;
+  for (const InputSpec& s : c.inputs) {
+    Tensor t;
+    if (s.fixed.defined()) {
+      t = is_floating(s.fixed.dtype()) ? cast(s.fixed, dtype) : s.fixed;
+    } else {
+      // Draw in f64, round through f32, so the f32 run and the f64 reference see equal values.
+      Tensor d = uniform(s.shape, s.lo, s.hi, DType::f64, gen);
+      if (s.quantum > 0) {
+        double* p = d.data<double>();
+        for (int64_t i = 0; i < d.numel(); ++i) p[i] = std::round(p[i] / s.quantum) * s.quantum;
+      }
+      t = cast(cast(d, DType::f32), dtype);
+    }
+    if (with_grad && s.grad && !s.fixed.defined()) t.set_requires_grad(true);
+    ins.push_back(t);
+  }
+  return ins;
+}
+
+void check_close(const Tensor& actual, const Tensor& expected, double rtol, double atol, const std::string& what) {
+  REQUIRE_MESSAGE(actual.shape() == expected.shape(), what << ": shape " << shape_str(actual.shape()) << ", expected " << shape_str(expected.shape()));
+  const auto a = to_vector(actual), e = to_vector(expected);
+  size_t bad = 0, worst = 0;
+  double worst_excess = -1;
+  for (size_t i = 0; i < a.size(); ++i) {
+    const double tol = atol + rtol * std::abs(e[i]);
+    const double err = std::abs(a[i] - e[i]);
+    const bool ok = err <= tol || (std::isnan(a[i]) && std::isnan(e[i])) || (std::isinf(e[i]) && a[i] == e[i]);
+    if (!ok) {
+      ++bad;
+      if (!(err - tol <= worst_excess)) { worst_excess = err - tol; worst = i; }
+    }
+  }
+  std::ostringstream msg;
+  if (bad) msg << what << ": " << bad << " of " << a.size() << " elements off; worst at flat index " << worst << ": got " << flat_value(a, worst) << ", expected " << flat_value(e, worst) << " (rtol " << rtol << ", atol " << atol << ")";
+  CHECK_MESSAGE(bad == 0, msg.str());
+}
+
+void check_forward(const OpCase& c) {
+  std::vector<Tensor> in32 = make_inputs(c, DType::f32, false);
+  std::vector<Tensor> in64 = make_inputs(c, DType::f64, false);
+  Tensor y = c.op(in32);
+  Tensor ref = c.reference(in64);
+  REQUIRE_MESSAGE(y.dtype() == DType::f32, c.name << ": the f32 run returned " << dtype_name(y.dtype()));
+  check_close(y, ref, c.rtol, c.atol, c.name + " forward (f32 vs f64 reference)");
+  // The f64 run of the op itself must match the reference to near f64 precision.
+  check_close(c.op(in64), ref, 1e-10, 1e-12, c.name + " forward (f64 vs f64 reference)");
+}
+
+void check_gradcheck(const OpCase& c) {
+  std::vector<Tensor> ins = make_inputs(c, DType::f64, true);
+  Tensor y = c.op(ins);
+  Generator gen(seed_of(c) + 1);
+  Tensor w = uniform(y.shape(), -1.0, 1.0, DType::f64, gen);  // L = sum(y * w)
+  bool any = false;
+  for (const Tensor& t : ins) any = any || t.requires_grad();
+  REQUIRE_MESSAGE(any, c.name << ": gradcheck needs at least one input with grad=true");
+  REQUIRE_MESSAGE(y.requires_grad(), c.name << ": the output does not require grad");
+  backward(y, w);
+
+  NoGradGuard no_grad;
+  auto loss = [&]() {
+    const auto yv = to_vector(c.op(ins));
+    const auto wv = to_vector(w);
+    double s = 0;
+    for (size_t i = 0; i < yv.size(); ++i) s += yv[i] * wv[i];
+    return s;
+  };
+  for (size_t k = 0; k < ins.size(); ++k) {
+    const Tensor& x = ins[k];
+    if (!x.requires_grad()) continue;
+    Tensor analytic = x.grad();
+    REQUIRE_MESSAGE(analytic.defined(), c.name << ": input " << k << " got no gradient");
+    Tensor numeric = zeros(x.shape(), DType::f64);
+    double* xp = x.data<double>();  // contiguous: made by make_inputs
+    double* np = numeric.data<double>();
+    for (int64_t i = 0; i < x.numel(); ++i) {
+      const double orig = xp[i];
+      xp[i] = orig + c.gc_eps;
+      const double lp = loss();
+      xp[i] = orig - c.gc_eps;
+      const double lm = loss();
+      xp[i] = orig;
+      np[i] = (lp - lm) / (2 * c.gc_eps);
+    }
+    check_close(analytic, numeric, c.gc_rtol, c.gc_atol, c.name + " gradient of input " + std::to_string(k));
+  }
+}
+
+void check_noncontiguous(const OpCase& c) {
+  // f64 so that only layout bugs (errors of order 1) can fail, not the rounding of a different
+  // but valid summation order (<= 1e-12 relative at these sizes).
+  std::vector<Tensor> dense = make_inputs(c, DType::f64, true);
+  std::vector<Tensor> strided;
+  for (size_t k = 0; k < dense.size(); ++k) {
+    if (c.inputs[k].fixed.defined() && !is_floating(dense[k].dtype())) {
+      strided.push_back(dense[k].dim() ? noncontiguous_copy(dense[k]) : dense[k]);
+      continue;
+    }
+    Tensor s = dense[k].dim() ? noncontiguous_copy(dense[k].detach()) : clone(dense[k].detach());
+    if (dense[k].requires_grad()) s.set_requires_grad(true);
+    strided.push_back(s);
+  }
+  Tensor y_dense = c.op(dense);
+  Tensor y_strided = c.op(strided);
+  check_close(y_strided, y_dense, 1e-10, 1e-12, c.name + " forward on strided inputs");
+  if (!c.gradcheck || !y_dense.requires_grad()) return;
+  Generator gen(seed_of(c) + 2);
+  Tensor w = uniform(y_dense.shape(), -1.0, 1.0, DType::f64, gen);
+  backward(y_dense, w);
+  backward(y_strided, noncontiguous_copy(w));  // a strided incoming gradient too
+  for (size_t k = 0; k < dense.size(); ++k) {
+    if (!dense[k].requires_grad()) continue;
+    check_close(strided[k].grad(), dense[k].grad(), 1e-10, 1e-12, c.name + " gradient of input " + std::to_string(k) + " on strided inputs");
+  }
+}
+
+bool check_cuda_parity(const OpCase& c) {
+  MESSAGE("skipped " << c.name << " CUDA parity: this build has no CUDA backend");
+  return false;
+}
+
+}  // namespace vigt::test

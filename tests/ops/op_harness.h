@@ -1,0 +1,79 @@
+#pragma once
+// The op-test harness: one declarative OpCase per (op, configuration), and four checks run on it.
+//
+//   VIGT_OP_TEST("add", add_cases)  // add_cases() returns std::vector<OpCase>
+//
+// registers the CTest tests op/add/forward, op/add/gradcheck and op/add/noncontiguous:
+//  - forward: the op in f32 against a naive f64 reference on the same (f32-representable) inputs,
+//    within the case's argued tolerance;
+//  - gradcheck: in f64, the backward pass against central differences (eps 1e-6, rtol 1e-3,
+//    atol 1e-5, PyTorch's defaults) of L = sum(out * w) for a random w;
+//  - noncontiguous: every input handed over as a strided, transposed view of a larger buffer
+//    instead: outputs and gradients must agree with the contiguous run;
+//  - cuda (check_cuda_parity): the same case on the GPU against the CPU, filled in by the CUDA
+//    backend; without a GPU it reports that it skipped.
+#include <doctest/doctest.h>
+
+#include <functional>
+#include <string>
+#include <vector>
+
+#include "tensor/tensor.h"
+
+namespace vigt::test {
+
+struct InputSpec {
+  Shape shape;
+  double lo = -1.0, hi = 1.0;  // uniform range of the random values (keep away from kinks/poles)
+  bool grad = true;            // gradcheck this input
+  Tensor fixed;                // used as given (indices, masks, hand-picked values); never perturbed
+  // Draws values on a grid of `quantum` (e.g. 1/8) so ties and exact comparisons are reproducible.
+  double quantum = 0.0;
+};
+
+using OpFn = std::function<Tensor(const std::vector<Tensor>&)>;
+// A float64 reference: receives the inputs as f64 tensors (read them with ref::Array::of) and
+// returns an f64 tensor of the op's output.
+using RefFn = std::function<Tensor(const std::vector<Tensor>&)>;
+
+struct OpCase {
+  std::string name;  // "add/broadcast [3,1,4]+[2,1]"
+  std::vector<InputSpec> inputs;
+  OpFn op;
+  RefFn reference;
+  // f32 forward vs the f64 reference: |y32 - yref| <= atol + rtol * |yref|. Argue the numbers
+  // where the case is declared (e.g. rtol = a few f32 epsilons times the accumulation length).
+  double rtol = 1e-5, atol = 1e-6;
+  bool gradcheck = true;
+  double gc_eps = 1e-6, gc_rtol = 1e-3, gc_atol = 1e-5;
+  bool noncontiguous = true;
+  uint64_t seed = 0;  // 0: derived from the name
+};
+
+// Random (or fixed) inputs for a case, in `dtype`; inputs with grad=true get requires_grad when `with_grad`.
+std::vector<Tensor> make_inputs(const OpCase& c, DType dtype, bool with_grad);
+
+void check_forward(const OpCase& c);
+void check_gradcheck(const OpCase& c);
+void check_noncontiguous(const OpCase& c);
+// Runs the case on CUDA and compares with the CPU; returns false (after a doctest MESSAGE) when
+// this build or machine has no GPU.
+bool check_cuda_parity(const OpCase& c);
+
+// Element-by-element closeness with a readable report of the worst element.
+void check_close(const Tensor& actual, const Tensor& expected, double rtol, double atol, const std::string& what);
+
+}  // namespace vigt::test
+
+#define VIGT_OP_TEST_CONCAT2(a, b) a##b
+#define VIGT_OP_TEST_CONCAT(a, b) VIGT_OP_TEST_CONCAT2(a, b)
+#define VIGT_OP_TEST(id, cases_fn)                                                                  \
+  TEST_CASE("op/" id "/forward") {                                                                  \
+    for (const auto& c : cases_fn()) { CAPTURE(c.name); ::vigt::test::check_forward(c); }           \
+  }                                                                                                 \
+  TEST_CASE("op/" id "/gradcheck") {                                                                \
+    for (const auto& c : cases_fn()) { CAPTURE(c.name); if (c.gradcheck) ::vigt::test::check_gradcheck(c); } \
+  }                                                                                                 \
+  TEST_CASE("op/" id "/noncontiguous") {                                                            \
+    for (const auto& c : cases_fn()) { CAPTURE(c.name); if (c.noncontiguous) ::vigt::test::check_noncontiguous(c); } \
+  }
