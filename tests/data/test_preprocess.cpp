@@ -1,0 +1,150 @@
+// Image preprocessing against the official fixture (shared/fixtures/official-micro): size rules,
+// the float antialiased resize, the uint8 rounding, the ImageNet normalisation, and how far
+// stb_image's JPEG decode is from PIL's.
+#include <doctest/doctest.h>
+
+#include <cmath>
+#include <fstream>
+#include <nlohmann/json.hpp>
+
+#include "data/frame.h"
+#include "data/image_io.h"
+#include "data/preprocess.h"
+#include "sha256.h"
+#include "tests/shared_path.h"
+#include "tensor/safetensors.h"
+#include "tensor/view.h"
+
+using namespace vigt;
+using namespace vigt::data;
+
+namespace {
+
+const std::string kIo = "fixtures/official-micro/io.safetensors";
+
+nlohmann::json fixture_config() {
+  std::ifstream f(vigt::test::shared_path("fixtures/official-micro/config.json"));
+  REQUIRE(f.good());
+  return nlohmann::json::parse(f);
+}
+
+// HWC bytes of a [3, H, W] u8 image: the layout of PIL's numpy array that the fixture hashed.
+std::vector<uint8_t> to_hwc(const Tensor& chw) {
+  const int64_t h = chw.size(1), w = chw.size(2);
+  const uint8_t* p = chw.data<uint8_t>();
+  std::vector<uint8_t> out(size_t(3 * h * w));
+  for (int64_t c = 0; c < 3; ++c)
+    for (int64_t k = 0; k < h * w; ++k) out[size_t(3 * k + c)] = p[c * h * w + k];
+  return out;
+}
+
+}  // namespace
+
+TEST_CASE("data/preprocess/sha256_known_answer") {
+  const uint8_t abc[3] = {'a', 'b', 'c'};
+  CHECK(vigt::test::sha256_hex(abc, 3) == "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad");
+  CHECK(vigt::test::sha256_hex(nullptr, 0) == "e3b0c44298fc1c149afbf4c8996fb92427ae41e4649b934ca495991b7852b855");
+}
+
+TEST_CASE("data/preprocess/size_rules") {
+  // Fixture README: 1600x900 with S=56 -> 99x56; vigt-reference 2.1 / 7.1: S=192 -> 341x192, floored to 336x182.
+  CHECK(shortest_side_size({900, 1600}, 56) == ImageSize{56, 99});
+  CHECK(shortest_side_size({900, 1600}, 192) == ImageSize{192, 341});
+  CHECK(shortest_side_size({1600, 900}, 192) == ImageSize{341, 192});
+  CHECK(shortest_side_size({100, 100}, 50) == ImageSize{50, 50});
+  CHECK(backbone_input_size({56, 99}) == ImageSize{56, 98});
+  CHECK(backbone_input_size({192, 341}) == ImageSize{182, 336});
+  CHECK_THROWS_AS(backbone_input_size({13, 99}), std::invalid_argument);
+  CHECK_THROWS_AS(shortest_side_size({0, 10}, 5), std::invalid_argument);
+  const SafetensorsFile io = SafetensorsFile::open(vigt::test::shared_path(kIo).string());
+  CHECK(io.shape("images_u8") == Shape{6, 3, 56, 99});
+  CHECK(io.shape("vit/input_resized_cam0") == Shape{3, 56, 98});
+}
+
+TEST_CASE("data/preprocess/resize_properties") {
+  // A constant image stays constant (weights sum to 1 in float32: error of a 33-tap sum of
+  // values <= 255 is below 33 * 255 * 2^-24 ~ 5e-4), and the same size is the identity.
+  Tensor flat = full({2, 37, 91}, 200.0, DType::f32);
+  const Tensor down = resize_bilinear_antialias(flat, {5, 11});
+  for (double v : to_vector(down)) CHECK(std::abs(v - 200.0) < 1e-3);
+  Tensor ramp = empty({1, 7, 9}, DType::f32);
+  for (int64_t k = 0; k < 63; ++k) ramp.data<float>()[k] = float(k * k % 17);
+  CHECK(to_vector(resize_bilinear_antialias(ramp, {7, 9})) == to_vector(ramp));
+  // Upsampling by 2 with align_corners=False: output 1 sits at input 0.25 -> 0.75*a + 0.25*b.
+  Tensor two = from_vector({10, 30}, {1, 1, 2});
+  const auto up = to_vector(resize_bilinear_antialias(two, {1, 4}));
+  CHECK(up[0] == doctest::Approx(10.0));
+  CHECK(up[1] == doctest::Approx(15.0));
+  CHECK(up[2] == doctest::Approx(25.0));
+  CHECK(up[3] == doctest::Approx(30.0));
+  CHECK_THROWS_AS(resize_bilinear_antialias(empty({3, 4}, DType::f32), {2, 2}), std::invalid_argument);
+  CHECK_THROWS_AS(resize_shortest_side_u8(empty({3, 4, 4}, DType::f32), 2), std::invalid_argument);
+}
+
+TEST_CASE("data/preprocess/float_resize_matches_backbone_fixture") {
+  // vit/input_resized_cam0 = F.interpolate(images_norm[0], (56, 98), bilinear, antialias) in
+  // float32 on the CPU: the same aten kernel as the uint8 float path (here only its width pass;
+  // the height stays 56). Reproducing its weights, tap order and FMAs, we expect and demand
+  // bitwise equality: a plain multiply-add leaves 3201 values 1 ulp off, so this catches it.
+  const SafetensorsFile io = SafetensorsFile::open(vigt::test::shared_path(kIo).string());
+  const Tensor cam0 = view::select(io.get("images_norm"), 0, 0);
+  const Tensor ours = resize_bilinear_antialias(cam0, backbone_input_size({cam0.size(1), cam0.size(2)}));
+  const Tensor ref = io.get("vit/input_resized_cam0");
+  REQUIRE(ours.shape() == ref.shape());
+  const auto a = to_vector(ours), b = to_vector(ref);
+  double max_err = 0;
+  int64_t exact = 0;
+  for (size_t i = 0; i < a.size(); ++i) {
+    max_err = std::max(max_err, std::abs(a[i] - b[i]));
+    exact += a[i] == b[i];
+  }
+  MESSAGE("backbone resize vs fixture: " << exact << "/" << a.size() << " bitwise equal, max abs err " << max_err);
+  CHECK(max_err == 0.0);
+  CHECK(exact == int64_t(a.size()));
+}
+
+TEST_CASE("data/preprocess/normalize_matches_fixture") {
+  // images_norm = (images_u8 * float(1/255) - mean) / std, each step one float32 rounding, as
+  // ours: bitwise equal expected (three correctly rounded ops in the same order).
+  const SafetensorsFile io = SafetensorsFile::open(vigt::test::shared_path(kIo).string());
+  const Tensor u8 = io.get("images_u8"), ref = io.get("images_norm");
+  int64_t mismatches = 0;
+  for (int64_t cam = 0; cam < u8.size(0); ++cam) {
+    const auto ours = to_vector(normalize_imagenet(view::select(u8, 0, cam)));
+    const auto want = to_vector(view::select(ref, 0, cam));
+    for (size_t i = 0; i < ours.size(); ++i) mismatches += ours[i] != want[i];
+  }
+  CHECK(mismatches == 0);
+}
+
+TEST_CASE("data/preprocess/real_frame_vs_images_u8") {
+  const nlohmann::json config = fixture_config();
+  const SafetensorsFile io = SafetensorsFile::open(vigt::test::shared_path(kIo).string());
+  const Tensor ref = io.get("images_u8");
+  const Frame frame = load_frame(vigt::test::shared_path("data/nuscenes-sample"));
+  REQUIRE(frame.cameras.size() == 6);
+  ImagePreprocessor pre(56);
+  int64_t differ = 0, total = 0, max_diff = 0, sha_equal = 0;
+  double sum_diff = 0;
+  for (int64_t cam = 0; cam < 6; ++cam) {
+    const auto& entry = config["cameras"][size_t(cam)];
+    REQUIRE(entry["channel"].get<std::string>() == frame.cameras[size_t(cam)].channel);
+    const Tensor& image = frame.cameras[size_t(cam)].image;
+    const auto hwc = to_hwc(image);
+    const bool same = vigt::test::sha256_hex(hwc.data(), hwc.size()) == entry["decoded_rgb_sha256"].get<std::string>();
+    sha_equal += same;
+    const auto ours = to_vector(pre.resize_u8(image));
+    const auto want = to_vector(view::select(ref, 0, cam));
+    REQUIRE(ours.size() == want.size());
+    for (size_t i = 0; i < ours.size(); ++i) {
+      const int64_t d = int64_t(std::abs(ours[i] - want[i]));
+      differ += d != 0;
+      max_diff = std::max(max_diff, d);
+      sum_diff += double(d);
+      ++total;
+    }
+  }
+  MESSAGE("decoded RGB sha256 equal to PIL's for " << sha_equal << "/6 cameras; images_u8: " << differ << "/" << total
+          << " values differ, max " << max_diff << ", mean " << sum_diff / double(total));
+  CHECK(total == ref.numel());
+}
