@@ -52,7 +52,8 @@ std::optional<Shape> view_strides(const Tensor& t, const Shape& new_shape) {
   const Shape& old_shape = t.shape();
   const Shape& old_strides = t.strides();
   Shape new_strides(new_shape.size());
-  if (t.numel() == 0) return contiguous_strides(new_shape);
+  // Empty tensors and scalars have no layout to respect.
+  if (t.numel() == 0 || old_shape.empty()) return contiguous_strides(new_shape);
   // Walk the old dims from the back in "chunks" that are contiguous with themselves; each chunk
   // must map onto a run of new dims with the same element count.
   int64_t view_d = int64_t(new_shape.size()) - 1;

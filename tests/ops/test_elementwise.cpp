@@ -144,7 +144,7 @@ TEST_CASE("op/maximum splits the gradient on ties") {
 TEST_CASE("op/binary rejects mixed dtypes and bad broadcasts") {
   CHECK_THROWS_WITH_AS(add(zeros({2}), zeros({2}, DType::f64)), doctest::Contains("dtypes differ"), std::invalid_argument);
   CHECK_THROWS_WITH_AS(mul(zeros({2, 3}), zeros({4})), doctest::Contains("do not broadcast"), std::invalid_argument);
-  CHECK_THROWS_WITH_AS(exp(zeros({2}, DType::i64)), doctest::Contains("expected f32 or f64"), std::invalid_argument);
+  CHECK_THROWS_WITH_AS(exp(zeros({2}, DType::i64)), doctest::Contains("expected an f32 or f64 tensor, got i64"), std::invalid_argument);
 }
 
 TEST_CASE("op/softplus and sigmoid stay finite at extreme inputs") {
