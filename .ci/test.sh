@@ -1,0 +1,19 @@
+#!/usr/bin/env bash
+# The README's test command: install what is needed, build, run every test.
+#   bash .ci/test.sh            (Release build in build/)
+#   VIGT_SANITIZE=ON bash .ci/test.sh   (AddressSanitizer + UBSan build in build-sanitize/)
+set -euo pipefail
+cd "$(dirname "$0")/.."
+bash .ci/install-deps.sh
+jobs=$(nproc)
+if [ "${VIGT_SANITIZE:-OFF}" = "ON" ]; then
+  dir=build-sanitize
+  cmake -S . -B "$dir" -G Ninja -DCMAKE_BUILD_TYPE=RelWithDebInfo -DVIGT_SANITIZE=ON -DVIGT_BUILD_BENCH=OFF
+  export ASAN_OPTIONS=detect_leaks=1:abort_on_error=1
+  export UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1
+else
+  dir=build
+  cmake -S . -B "$dir" -G Ninja -DCMAKE_BUILD_TYPE=Release
+fi
+cmake --build "$dir" -j"$jobs"
+ctest --test-dir "$dir" -j"$jobs" --output-on-failure --timeout 900
