@@ -1,44 +1,152 @@
-// Entry points of the CPU GEMM: argument checks and dispatch to the variants.
+// Entry points of the CPU GEMM: argument checks, variant and ISA dispatch, thread count, batching.
 #include "kernels/cpu/gemm.h"
 
-#include <cmath>
+#include <omp.h>
+
+#include <algorithm>
+#include <cstdlib>
 #include <stdexcept>
 #include <string>
+
+#include "kernels/cpu/cpu_features.h"
+#include "kernels/cpu/gemm_internal.h"
 
 namespace vigt::cpu {
 namespace {
 
+using gemm_detail::GemmArgs;
+
+[[noreturn]] void fail(const char* fn, const std::string& what) {
+  throw std::invalid_argument(std::string("kernels/cpu/gemm.cpp: ") + fn + ": " + what);
+}
+
 void check_args(const char* fn, Trans ta, Trans tb, int64_t m, int64_t n, int64_t k, const void* a, int64_t lda,
                 const void* b, int64_t ldb, const void* c, int64_t ldc) {
-  auto fail = [&](const std::string& what) {
-    throw std::invalid_argument(std::string("kernels/cpu/gemm.cpp: ") + fn + ": " + what);
-  };
-  if (m < 0 || n < 0 || k < 0) fail("negative size m=" + std::to_string(m) + " n=" + std::to_string(n) +
-                                    " k=" + std::to_string(k));
+  if (m < 0 || n < 0 || k < 0)
+    fail(fn, "negative size m=" + std::to_string(m) + " n=" + std::to_string(n) + " k=" + std::to_string(k));
   const int64_t a_cols = ta == Trans::no ? k : m;
   const int64_t b_cols = tb == Trans::no ? n : k;
-  if (m > 0 && k > 0 && lda < a_cols) fail("lda=" + std::to_string(lda) + " < " + std::to_string(a_cols));
-  if (k > 0 && n > 0 && ldb < b_cols) fail("ldb=" + std::to_string(ldb) + " < " + std::to_string(b_cols));
-  if (m > 0 && n > 0 && ldc < n) fail("ldc=" + std::to_string(ldc) + " < n=" + std::to_string(n));
-  if (m > 0 && n > 0 && c == nullptr) fail("C is null");
-  if (m > 0 && n > 0 && k > 0 && (a == nullptr || b == nullptr)) fail("A or B is null");
+  if (m > 0 && k > 0 && lda < a_cols)
+    fail(fn, "lda=" + std::to_string(lda) + " is smaller than the stored width " + std::to_string(a_cols));
+  if (k > 0 && n > 0 && ldb < b_cols)
+    fail(fn, "ldb=" + std::to_string(ldb) + " is smaller than the stored width " + std::to_string(b_cols));
+  if (m > 0 && n > 0 && ldc < n) fail(fn, "ldc=" + std::to_string(ldc) + " is smaller than n=" + std::to_string(n));
+  if (m > 0 && n > 0 && c == nullptr) fail(fn, "C is null");
+  if (m > 0 && n > 0 && k > 0 && (a == nullptr || b == nullptr)) fail(fn, "A or B is null");
 }
 
 template <typename T>
-void gemm_simple(Trans ta, Trans tb, int64_t m, int64_t n, int64_t k, T alpha, const T* a, int64_t lda, const T* b,
-                 int64_t ldb, T beta, T* c, int64_t ldc) {
-  for (int64_t i = 0; i < m; ++i) {
-    for (int64_t j = 0; j < n; ++j) {
-      T acc = 0;
-      for (int64_t p = 0; p < k; ++p) {
-        const T av = ta == Trans::no ? a[i * lda + p] : a[p * lda + i];
-        const T bv = tb == Trans::no ? b[p * ldb + j] : b[j * ldb + p];
-        acc += av * bv;
-      }
-      T& out = c[i * ldc + j];
-      out = beta == T(0) ? alpha * acc : alpha * acc + beta * out;
-    }
+GemmArgs<T> make_args(Trans ta, Trans tb, int64_t m, int64_t n, int64_t k, T alpha, const T* a, int64_t lda,
+                      const T* b, int64_t ldb, T beta, T* c, int64_t ldc) {
+  GemmArgs<T> g;
+  g.m = m, g.n = n, g.k = k, g.alpha = alpha, g.beta = beta, g.c = c, g.ldc = ldc;
+  g.a = a, g.rs_a = ta == Trans::no ? lda : 1, g.cs_a = ta == Trans::no ? 1 : lda;
+  g.b = b, g.rs_b = tb == Trans::no ? ldb : 1, g.cs_b = tb == Trans::no ? 1 : ldb;
+  return g;
+}
+
+// C = beta * C for the degenerate products (k == 0 or alpha == 0), where A and B are not read.
+template <typename T>
+void scale_c(const GemmArgs<T>& g) {
+  for (int64_t i = 0; i < g.m; ++i) {
+    T* row = g.c + i * g.ldc;
+    for (int64_t j = 0; j < g.n; ++j) row[j] = g.beta == T(0) ? T(0) : g.beta * row[j];
   }
+}
+
+// Below this many flops one thread wins: an OpenMP fork/join costs a few microseconds, which at
+// ~200 GFLOP/s is ~1 MFLOP of work (BLIS PR #942 adds the same kind of cutoff).
+constexpr double kParallelMinFlops = 4.0e6;
+// Each extra thread should get at least this much work.
+constexpr double kFlopsPerThread = 2.0e6;
+
+int gemm_threads(int64_t m, int64_t n, int64_t k) {
+  if (omp_in_parallel()) return 1;
+  const double flops = 2.0 * double(m) * double(n) * double(k);
+  if (flops < kParallelMinFlops) return 1;
+  const int max_threads = omp_get_max_threads();
+  return std::max(1, std::min<int>(max_threads, int(flops / kFlopsPerThread)));
+}
+
+// The no-pack path pays off when packing would cost a sizeable share of the math: few columns (each A
+// element is used only n times) or an A small enough to stay in L2 while it is re-read once per
+// 32-column strip. k is bounded so a k x 32 strip of B stays in L1/L2.
+bool use_direct(const GemmArgs<float>& g) {
+  if (active_isa() != Isa::avx512) return false;
+  if (g.k > gemm_detail::kDirectMaxK) return false;
+  return g.n <= 64 || g.m * g.k <= 64 * 1024;
+}
+
+void sgemm_direct(GemmArgs<float> g, int threads) {
+  if (g.cs_b != 1) {  // B stored n x k: transpose it once into scratch (k x n), which is small here
+    float* bt = static_cast<float*>(
+        gemm_detail::thread_scratch(gemm_detail::Scratch::b_transposed, sizeof(float) * size_t(g.k * g.n)));
+    for (int64_t j = 0; j < g.n; ++j)
+      for (int64_t p = 0; p < g.k; ++p) bt[p * g.n + j] = g.b[p * g.rs_b + j * g.cs_b];
+    g.b = bt, g.rs_b = g.n, g.cs_b = 1;
+  }
+  const int64_t tiles = (g.m + 11) / 12;
+  if (threads <= 1 || tiles < 2) {
+    gemm_detail::sgemm_direct_avx512(g, 0, g.m);
+    return;
+  }
+#pragma omp parallel num_threads(threads)
+  {
+    const int rank = omp_get_thread_num(), team = omp_get_num_threads();
+    const int64_t t0 = tiles * rank / team, t1 = tiles * (rank + 1) / team;
+    if (t1 > t0) gemm_detail::sgemm_direct_avx512(g, t0 * 12, std::min(g.m, t1 * 12));
+  }
+}
+
+void sgemm_simd(const GemmArgs<float>& g, int threads) {
+  const Isa isa = active_isa();
+  switch (isa) {
+    case Isa::avx512:
+      return gemm_detail::gemm_packed(g, gemm_detail::sgemm_ukernel_avx512, sgemm_block_sizes(isa), threads);
+    case Isa::avx2:
+      return gemm_detail::gemm_packed(g, gemm_detail::sgemm_ukernel_avx2, sgemm_block_sizes(isa), threads);
+    case Isa::scalar:
+      return gemm_detail::gemm_packed(g, gemm_detail::sgemm_ukernel_portable, sgemm_portable_block_sizes(),
+                                      threads);
+  }
+}
+
+void sgemm_run(const GemmArgs<float>& g, GemmVariant variant) {
+  if (g.m == 0 || g.n == 0) return;
+  if (g.k == 0 || g.alpha == 0.0f) return scale_c(g);
+  switch (variant) {
+    case GemmVariant::naive: return gemm_detail::gemm_naive(g);
+    case GemmVariant::blocked: return gemm_detail::gemm_blocked(g, sgemm_portable_block_sizes());
+    case GemmVariant::packed:
+      return gemm_detail::gemm_packed(g, gemm_detail::sgemm_ukernel_portable, sgemm_portable_block_sizes(),
+                                      gemm_threads(g.m, g.n, g.k));
+    case GemmVariant::simd: return sgemm_simd(g, gemm_threads(g.m, g.n, g.k));
+    case GemmVariant::best:
+      if (use_direct(g)) return sgemm_direct(g, gemm_threads(g.m, g.n, g.k));
+      return sgemm_simd(g, gemm_threads(g.m, g.n, g.k));
+  }
+  fail("sgemm", "unknown GemmVariant " + std::to_string(int(variant)));
+}
+
+void dgemm_run(const GemmArgs<double>& g) {
+  if (g.m == 0 || g.n == 0) return;
+  if (g.k == 0 || g.alpha == 0.0) return scale_c(g);
+  gemm_detail::gemm_packed(g, gemm_detail::dgemm_ukernel_portable, dgemm_block_sizes(), gemm_threads(g.m, g.n, g.k));
+}
+
+// Batched outputs must not overlap, or products would race (and the result would depend on order).
+void check_batch(const char* fn, int64_t m, int64_t n, int64_t ldc, int64_t stride_c, int64_t batch) {
+  if (batch < 0) fail(fn, "negative batch " + std::to_string(batch));
+  if (batch > 1 && m > 0 && n > 0 && std::llabs(stride_c) < (m - 1) * ldc + n)
+    fail(fn, "stride_c=" + std::to_string(stride_c) + " makes the " + std::to_string(m) + "x" + std::to_string(n) +
+                 " outputs overlap");
+}
+
+// Many small products: one per thread at a time beats splitting each (no barriers, no shared panels).
+bool batch_parallel(int64_t m, int64_t n, int64_t k, int64_t batch) {
+  if (omp_in_parallel() || batch < 2 || omp_get_max_threads() < 2) return false;
+  const double flops = 2.0 * double(m) * double(n) * double(k);
+  return flops < 6.4e7 && flops * double(batch) >= kParallelMinFlops;
 }
 
 }  // namespace
@@ -46,29 +154,51 @@ void gemm_simple(Trans ta, Trans tb, int64_t m, int64_t n, int64_t k, T alpha, c
 void sgemm(Trans ta, Trans tb, int64_t m, int64_t n, int64_t k, float alpha, const float* a, int64_t lda,
            const float* b, int64_t ldb, float beta, float* c, int64_t ldc, GemmVariant variant) {
   check_args("sgemm", ta, tb, m, n, k, a, lda, b, ldb, c, ldc);
-  gemm_simple(ta, tb, m, n, k, alpha, a, lda, b, ldb, beta, c, ldc);
+  sgemm_run(make_args(ta, tb, m, n, k, alpha, a, lda, b, ldb, beta, c, ldc), variant);
 }
 
 void dgemm(Trans ta, Trans tb, int64_t m, int64_t n, int64_t k, double alpha, const double* a, int64_t lda,
            const double* b, int64_t ldb, double beta, double* c, int64_t ldc) {
   check_args("dgemm", ta, tb, m, n, k, a, lda, b, ldb, c, ldc);
-  gemm_simple(ta, tb, m, n, k, alpha, a, lda, b, ldb, beta, c, ldc);
+  dgemm_run(make_args(ta, tb, m, n, k, alpha, a, lda, b, ldb, beta, c, ldc));
 }
 
 void sgemm_batched(Trans ta, Trans tb, int64_t m, int64_t n, int64_t k, float alpha, const float* a, int64_t lda,
                    int64_t stride_a, const float* b, int64_t ldb, int64_t stride_b, float beta, float* c, int64_t ldc,
                    int64_t stride_c, int64_t batch, GemmVariant variant) {
-  if (batch < 0) throw std::invalid_argument("kernels/cpu/gemm.cpp: sgemm_batched: negative batch");
-  for (int64_t i = 0; i < batch; ++i)
-    sgemm(ta, tb, m, n, k, alpha, a + i * stride_a, lda, b + i * stride_b, ldb, beta, c + i * stride_c, ldc, variant);
+  check_args("sgemm_batched", ta, tb, m, n, k, a, lda, b, ldb, c, ldc);
+  check_batch("sgemm_batched", m, n, ldc, stride_c, batch);
+  const GemmArgs<float> g0 = make_args(ta, tb, m, n, k, alpha, a, lda, b, ldb, beta, c, ldc);
+  auto one = [&](int64_t i) {
+    GemmArgs<float> g = g0;
+    g.a = a + i * stride_a, g.b = b + i * stride_b, g.c = c + i * stride_c;
+    sgemm_run(g, variant);
+  };
+  if (batch_parallel(m, n, k, batch)) {
+#pragma omp parallel for schedule(static)
+    for (int64_t i = 0; i < batch; ++i) one(i);
+  } else {
+    for (int64_t i = 0; i < batch; ++i) one(i);
+  }
 }
 
 void dgemm_batched(Trans ta, Trans tb, int64_t m, int64_t n, int64_t k, double alpha, const double* a, int64_t lda,
                    int64_t stride_a, const double* b, int64_t ldb, int64_t stride_b, double beta, double* c,
                    int64_t ldc, int64_t stride_c, int64_t batch) {
-  if (batch < 0) throw std::invalid_argument("kernels/cpu/gemm.cpp: dgemm_batched: negative batch");
-  for (int64_t i = 0; i < batch; ++i)
-    dgemm(ta, tb, m, n, k, alpha, a + i * stride_a, lda, b + i * stride_b, ldb, beta, c + i * stride_c, ldc);
+  check_args("dgemm_batched", ta, tb, m, n, k, a, lda, b, ldb, c, ldc);
+  check_batch("dgemm_batched", m, n, ldc, stride_c, batch);
+  const GemmArgs<double> g0 = make_args(ta, tb, m, n, k, alpha, a, lda, b, ldb, beta, c, ldc);
+  auto one = [&](int64_t i) {
+    GemmArgs<double> g = g0;
+    g.a = a + i * stride_a, g.b = b + i * stride_b, g.c = c + i * stride_c;
+    dgemm_run(g);
+  };
+  if (batch_parallel(m, n, k, batch)) {
+#pragma omp parallel for schedule(static)
+    for (int64_t i = 0; i < batch; ++i) one(i);
+  } else {
+    for (int64_t i = 0; i < batch; ++i) one(i);
+  }
 }
 
 }  // namespace vigt::cpu

@@ -1,0 +1,67 @@
+#pragma once
+// Internal pieces of the CPU GEMM shared by gemm*.cpp (not part of the public API in gemm.h).
+#include <cstddef>
+#include <cstdint>
+
+#include "kernels/cpu/gemm_block_sizes.h"
+
+namespace vigt::cpu::gemm_detail {
+
+// One product with the transposes folded into strides: op(A)(i, p) = a[i*rs_a + p*cs_a],
+// op(B)(p, j) = b[p*rs_b + j*cs_b], C(i, j) = c[i*ldc + j]; m x n x k as in gemm.h.
+template <typename T>
+struct GemmArgs {
+  int64_t m = 0, n = 0, k = 0;
+  T alpha = 1;
+  const T* a = nullptr;
+  int64_t rs_a = 0, cs_a = 0;
+  const T* b = nullptr;
+  int64_t rs_b = 0, cs_b = 0;
+  T beta = 0;
+  T* c = nullptr;
+  int64_t ldc = 0;
+};
+
+// A microkernel: C[0:m_valid, 0:n_valid] = alpha * A_panel * B_panel + beta * C, where
+//   a: packed A micropanel, k x MR (for each p, MR consecutive row values, rows >= m_valid zero),
+//   b: packed B micropanel, k x NR (for each p, NR consecutive column values, zero padded),
+//   c: row-major with row stride ldc; beta == 0 means C is not read.
+// Full and edge tiles go through the same arithmetic, so a C element's value never depends on
+// where the tile grid or the thread split put it.
+template <typename T>
+using MicroKernel = void (*)(int64_t k, const T* a, const T* b, T alpha, T beta, T* c, int64_t ldc, int m_valid,
+                             int n_valid);
+
+void sgemm_ukernel_avx512(int64_t k, const float* a, const float* b, float alpha, float beta, float* c,
+                          int64_t ldc, int m_valid, int n_valid);  // 12 x 32
+void sgemm_ukernel_avx2(int64_t k, const float* a, const float* b, float alpha, float beta, float* c,
+                        int64_t ldc, int m_valid, int n_valid);  // 6 x 16
+void sgemm_ukernel_portable(int64_t k, const float* a, const float* b, float alpha, float beta, float* c,
+                            int64_t ldc, int m_valid, int n_valid);  // 4 x 8
+void dgemm_ukernel_portable(int64_t k, const double* a, const double* b, double alpha, double beta, double* c,
+                            int64_t ldc, int m_valid, int n_valid);  // 4 x 4
+
+// Rows [m_begin, m_end) of C through the no-pack AVX-512 path: A is read in place through its strides
+// (any of them), B must have unit column stride (cs_b == 1) and k <= kDirectMaxK. Each element is one
+// FMA chain over the whole k, then alpha/beta applied once.
+inline constexpr int64_t kDirectMaxK = 512;
+void sgemm_direct_avx512(const GemmArgs<float>& g, int64_t m_begin, int64_t m_end);
+
+// The three teaching variants below the SIMD one (single-threaded).
+template <typename T>
+void gemm_naive(const GemmArgs<T>& g);
+template <typename T>
+void gemm_blocked(const GemmArgs<T>& g, const GemmBlockSizes& bs);
+
+// BLIS's five loops with packing around `kernel` (whose tile is bs.mr x bs.nr), on `threads`
+// OpenMP threads (1 = no parallel region). Splits over M (sharing the packed B panel) or over N,
+// never over K, so the result is bitwise independent of `threads`.
+template <typename T>
+void gemm_packed(const GemmArgs<T>& g, MicroKernel<T> kernel, const GemmBlockSizes& bs, int threads);
+
+// Per-thread scratch reused across calls (grown, never shrunk): packing buffers and the transposed B
+// of the no-pack path. 64-byte aligned.
+enum class Scratch { a_panel = 0, b_panel = 1, b_transposed = 2 };
+void* thread_scratch(Scratch which, size_t bytes);
+
+}  // namespace vigt::cpu::gemm_detail
