@@ -14,6 +14,7 @@
 #include <cmath>
 #include <cstdint>
 #include <cstring>
+#include <iterator>
 #include <limits>
 #include <random>
 #include <sstream>
@@ -149,14 +150,18 @@ const std::vector<Shape3>& small_block_shapes() {
   return shapes;
 }
 
-void run_exact(GemmVariant variant, const std::vector<Shape3>& shapes, uint32_t seed) {
+// every_alpha_beta: each shape with each (alpha, beta); otherwise shape i uses pair i mod 3 (big shapes,
+// where the double reference dominates the run time).
+void run_exact(GemmVariant variant, const std::vector<Shape3>& shapes, uint32_t seed, bool every_alpha_beta) {
   std::mt19937 rng(seed);
   for (Isa isa : available_isas())
     for (Trans ta : kTrans)
       for (Trans tb : kTrans)
-        for (const Shape3& s : shapes)
-          for (const AlphaBeta& ab : kAlphaBeta) {
-            const std::string err = exact_sgemm(variant, isa, ta, tb, s, ab.alpha, ab.beta, rng);
+        for (size_t si = 0; si < shapes.size(); ++si)
+          for (size_t ai = 0; ai < std::size(kAlphaBeta); ++ai) {
+            if (!every_alpha_beta && ai != si % std::size(kAlphaBeta)) continue;
+            const AlphaBeta& ab = kAlphaBeta[ai];
+            const std::string err = exact_sgemm(variant, isa, ta, tb, shapes[si], ab.alpha, ab.beta, rng);
             if (!err.empty()) FAIL_CHECK(err);
           }
 }
@@ -167,7 +172,7 @@ TEST_CASE("gemm/sgemm exact, all variants x ISAs x transposes, small blocks") {
   GemmBlockSizeOverride small(16, 24, 64);
   for (GemmVariant v : kVariants) {
     INFO("variant " << variant_name(v));
-    run_exact(v, small_block_shapes(), 1234u + uint32_t(v));
+    run_exact(v, small_block_shapes(), 1234u + uint32_t(v), true);
   }
 }
 
@@ -178,7 +183,7 @@ TEST_CASE("gemm/sgemm exact at the real block sizes") {
                                       {12, 64, 512}, {256, 100, 257}, {193, 47, 70}, {2, 3080, 3}};
   for (GemmVariant v : {GemmVariant::packed, GemmVariant::simd, GemmVariant::best}) {
     INFO("variant " << variant_name(v));
-    run_exact(v, shapes, 99u + uint32_t(v));
+    run_exact(v, shapes, 99u + uint32_t(v), false);
   }
 }
 
@@ -323,7 +328,7 @@ TEST_CASE("gemm/sgemm_batched and dgemm_batched with broadcast operands") {
         }
 }
 
-TEST_CASE("gemm/dgemm exact and Freivalds") {
+TEST_CASE("gemm/dgemm exact, all transposes, small blocks") {
   std::mt19937 rng(3);
   GemmBlockSizeOverride small(16, 24, 64);
   for (Trans ta : kTrans)
