@@ -279,9 +279,10 @@ TEST_CASE("io/non-contiguous inputs are written contiguous") {
 
 TEST_CASE("io/files are deterministic and laid out like the reference writer's") {
   TempDir tmp;
-  const std::vector<std::pair<std::string, Tensor>> a = {{"w", random_bits({5}, DType::u8, 1)},
+  // Name order (a, b, c, z) differs from the reference order, so the test tells them apart.
+  const std::vector<std::pair<std::string, Tensor>> a = {{"a", random_bits({5}, DType::u8, 1)},
                                                          {"b", random_bits({3}, DType::f32, 2)},
-                                                         {"a", random_bits({2, 2}, DType::f64, 3)},
+                                                         {"z", random_bits({2, 2}, DType::f64, 3)},
                                                          {"c", random_bits({3}, DType::bf16, 4)}};
   const std::vector<std::pair<std::string, Tensor>> reversed(a.rbegin(), a.rend());
   save_safetensors(tmp.file("1.safetensors"), a, {{"m", "1"}});
@@ -291,11 +292,17 @@ TEST_CASE("io/files are deterministic and laid out like the reference writer's")
   uint64_t n = 0;
   std::memcpy(&n, b1.data(), 8);
   CHECK(n % 8 == 0);
-  // Larger elements first, then by name: a (8 bytes), b (4), c (2), w (1).
-  CHECK(SafetensorsFile::open(tmp.file("1.safetensors")).names() == std::vector<std::string>{"a", "b", "c", "w"});
+  // Larger elements first, then by name: z (8 bytes), b (4), c (2), a (1).
+  CHECK(SafetensorsFile::open(tmp.file("1.safetensors")).names() == std::vector<std::string>{"z", "b", "c", "a"});
   const auto header = nlohmann::json::parse(b1.substr(8, n));
-  CHECK(header["a"]["data_offsets"] == nlohmann::json::array({0, 32}));
-  CHECK(header["w"]["data_offsets"] == nlohmann::json::array({50, 55}));
+  CHECK(header["z"]["data_offsets"] == nlohmann::json::array({0, 32}));
+  CHECK(header["a"]["data_offsets"] == nlohmann::json::array({50, 55}));
+  // The padding is spaces after the JSON, fewer than 8 of them.
+  const std::string text = b1.substr(8, n);
+  const size_t json_end = text.find_last_of('}') + 1;
+  CHECK(text.find_first_not_of(' ', json_end) == std::string::npos);
+  CHECK(n - json_end < 8);
+  CHECK(b1.compare(8, 16, R"({"__metadata__":)") == 0);  // metadata first, as the reference writer puts it
   CHECK(b1.size() == 8 + n + 55);
 }
 
