@@ -1,0 +1,356 @@
+// SGEMM benchmarks: vigt's GEMM (and its teaching ladder) against oneDNN, OpenBLAS and Eigen measured in
+// the same run, plus the machine's FMA peak from a loop in this same binary.
+//
+// Names: <implementation>/<op>/<transposes>/<m>x<n>x<k>/threads:<t>, e.g. vigt/sgemm/NN/1024x1024x1024/threads:2;
+// batched: <impl>/sgemm_batched/NN/<batch>x<m>x<n>x<k>/threads:<t>. Counters: GFLOPS (2 m n k per product,
+// over the wall time of the timed loop) and peak_frac = GFLOPS / the FMA peak on as many threads, calibrated at start-up by the same loop
+// as peak/fma/threads:<t>.
+// Baselines not found at configure time are skipped with a message on stderr (stdout stays clean JSON
+// with --benchmark_format=json). See bench/NOTES.md for the command and the figures.
+#include <benchmark/benchmark.h>
+#include <immintrin.h>
+#include <omp.h>
+
+#include <Eigen/Core>
+#include <cstdio>
+#include <map>
+#include <random>
+#include <string>
+#include <vector>
+
+#include "kernels/cpu/gemm.h"
+
+#if VIGT_HAVE_DNNL
+#include <oneapi/dnnl/dnnl.h>
+#include <oneapi/dnnl/dnnl.hpp>
+#endif
+#if VIGT_HAVE_OPENBLAS
+#include <cblas.h>
+#endif
+
+namespace {
+
+using vigt::cpu::GemmVariant;
+using vigt::cpu::Trans;
+
+struct Case {
+  int64_t m, n, k;
+  bool nt;  // B stored n x k (op(B) = B^T), else k x n
+};
+
+// Inputs and output of one case, allocated once per benchmark and reused by every iteration.
+struct Buffers {
+  std::vector<float> a, b, c;
+  Buffers(size_t na, size_t nb, size_t nc) : a(na), b(nb), c(nc) {
+    std::mt19937 rng(1);
+    std::uniform_real_distribution<float> u(-1.0f, 1.0f);
+    for (float& x : a) x = u(rng);
+    for (float& x : b) x = u(rng);
+    for (float& x : c) x = u(rng);
+  }
+};
+
+std::map<int, double>& measured_peak() {  // threads -> GFLOP/s of peak/fma in this run
+  static std::map<int, double> peak;
+  return peak;
+}
+
+// GFLOPS from the wall time of the timed loop. Google Benchmark's own kIsRate would divide by the
+// calling thread's CPU time unless UseRealTime() is set, and UseRealTime() appends "/real_time" to every
+// name; on this shared 2-core machine CPU time also hides preemption. So the loop is timed here.
+void set_counters(benchmark::State& state, double flops_per_iter, int threads, double wall_seconds) {
+  if (state.iterations() == 0 || wall_seconds <= 0) return;
+  const double gflops = double(state.iterations()) * flops_per_iter * 1e-9 / wall_seconds;
+  state.counters["GFLOPS"] = gflops;
+  state.counters["wall_ms"] = wall_seconds * 1e3 / double(state.iterations());
+  auto it = measured_peak().find(threads);
+  if (it != measured_peak().end() && it->second > 0) state.counters["peak_frac"] = gflops / it->second;
+}
+
+// --- the FMA peak: 16 independent accumulator chains per thread (4-cycle latency x 2 pipes needs 8) ---
+__attribute__((target("avx512f,fma"))) float fma_chains(int64_t iters) {
+  __m512 acc[16];
+  for (int i = 0; i < 16; ++i) acc[i] = _mm512_set1_ps(float(i) * 1e-3f);
+  const __m512 x = _mm512_set1_ps(0.999f), y = _mm512_set1_ps(1e-3f);
+  for (int64_t it = 0; it < iters; ++it) {
+#pragma GCC unroll 16
+    for (int i = 0; i < 16; ++i) acc[i] = _mm512_fmadd_ps(acc[i], x, y);
+  }
+  __m512 s = acc[0];
+  for (int i = 1; i < 16; ++i) s = _mm512_add_ps(s, acc[i]);
+  return _mm512_reduce_add_ps(s);
+}
+
+void bench_peak(benchmark::State& state, int threads) {
+  if (!__builtin_cpu_supports("avx512f")) {
+    state.SkipWithError("peak/fma needs AVX-512");
+    return;
+  }
+  const int64_t iters = 1 << 20;  // 16 * 16 * 2 * 2^20 = 537 MFLOP per thread per iteration
+  omp_set_num_threads(threads);
+  float sink = 0;
+  const double t0 = omp_get_wtime();
+  for (auto _ : state) {
+#pragma omp parallel num_threads(threads) reduction(+ : sink)
+    sink += fma_chains(iters);
+    benchmark::DoNotOptimize(sink);
+  }
+  const double wall = omp_get_wtime() - t0;
+  set_counters(state, double(iters) * 16 * 16 * 2 * threads, threads, wall);
+}
+
+// Google Benchmark computes rates only when reporting, so for peak_frac the peak is also taken at start-up
+// from a short timed run of the same loop (best of 7).
+void calibrate_peak(int threads) {
+  if (!__builtin_cpu_supports("avx512f")) return;
+  const int64_t iters = 1 << 20;
+  float sink = 0;
+  double best = 0;
+  for (int rep = 0; rep < 7; ++rep) {
+    const double t0 = omp_get_wtime();
+#pragma omp parallel num_threads(threads) reduction(+ : sink)
+    sink += fma_chains(iters);
+    const double dt = omp_get_wtime() - t0;
+    best = std::max(best, double(iters) * 16 * 16 * 2 * threads / dt * 1e-9);
+  }
+  benchmark::DoNotOptimize(sink);
+  measured_peak()[threads] = best;
+}
+
+// --- implementations ------------------------------------------------------------------------------
+enum class Impl { vigt, vigt_naive, vigt_blocked, vigt_packed, vigt_simd, onednn, openblas, eigen };
+
+const char* impl_name(Impl impl) {
+  switch (impl) {
+    case Impl::vigt: return "vigt";
+    case Impl::vigt_naive: return "vigt-naive";
+    case Impl::vigt_blocked: return "vigt-blocked";
+    case Impl::vigt_packed: return "vigt-packed";
+    case Impl::vigt_simd: return "vigt-simd";
+    case Impl::onednn: return "onednn";
+    case Impl::openblas: return "openblas";
+    case Impl::eigen: return "eigen";
+  }
+  return "?";
+}
+
+GemmVariant variant_of(Impl impl) {
+  switch (impl) {
+    case Impl::vigt_naive: return GemmVariant::naive;
+    case Impl::vigt_blocked: return GemmVariant::blocked;
+    case Impl::vigt_packed: return GemmVariant::packed;
+    case Impl::vigt_simd: return GemmVariant::simd;
+    default: return GemmVariant::best;
+  }
+}
+
+using RowMajor = Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+
+// One product C = A op(B), all row-major and tightly packed.
+void run_once(Impl impl, const Case& cs, const float* a, const float* b, float* c) {
+  const int64_t m = cs.m, n = cs.n, k = cs.k;
+  const int64_t ldb = cs.nt ? k : n;
+  switch (impl) {
+    case Impl::onednn:
+#if VIGT_HAVE_DNNL
+      dnnl_sgemm('N', cs.nt ? 'T' : 'N', m, n, k, 1.0f, a, k, b, ldb, 0.0f, c, n);
+#endif
+      return;
+    case Impl::openblas:
+#if VIGT_HAVE_OPENBLAS
+      cblas_sgemm(CblasRowMajor, CblasNoTrans, cs.nt ? CblasTrans : CblasNoTrans, int(m), int(n), int(k), 1.0f, a,
+                  int(k), b, int(ldb), 0.0f, c, int(n));
+#endif
+      return;
+    case Impl::eigen: {
+      Eigen::Map<const RowMajor> ma(a, m, k);
+      Eigen::Map<RowMajor> mc(c, m, n);
+      if (cs.nt)
+        mc.noalias() = ma * Eigen::Map<const RowMajor>(b, n, k).transpose();
+      else
+        mc.noalias() = ma * Eigen::Map<const RowMajor>(b, k, n);
+      return;
+    }
+    default:
+      vigt::cpu::sgemm(Trans::no, cs.nt ? Trans::yes : Trans::no, m, n, k, 1.0f, a, k, b, ldb, 0.0f, c, n,
+                       variant_of(impl));
+  }
+}
+
+void set_threads(Impl impl, int threads) {
+  omp_set_num_threads(threads);
+  Eigen::setNbThreads(threads);
+#if VIGT_HAVE_OPENBLAS
+  openblas_set_num_threads(impl == Impl::openblas ? threads : 1);
+#endif
+}
+
+void bench_sgemm(benchmark::State& state, Impl impl, Case cs, int threads) {
+  set_threads(impl, threads);
+  Buffers buf(size_t(cs.m * cs.k), size_t(cs.k * cs.n), size_t(cs.m * cs.n));
+  run_once(impl, cs, buf.a.data(), buf.b.data(), buf.c.data());  // warm-up: first-touch, packing buffers
+  const double t0 = omp_get_wtime();
+  for (auto _ : state) {
+    run_once(impl, cs, buf.a.data(), buf.b.data(), buf.c.data());
+    benchmark::ClobberMemory();
+  }
+  const double wall = omp_get_wtime() - t0;
+  set_counters(state, 2.0 * double(cs.m) * double(cs.n) * double(cs.k), threads, wall);
+}
+
+// `batch` products A_i op(B_i) (a separate B per product, as in per-head attention).
+struct BatchedRunner {
+  Impl impl;
+  Case cs;
+  int64_t batch;
+  int threads;
+#if VIGT_HAVE_DNNL
+  dnnl::engine engine{dnnl::engine::kind::cpu, 0};
+  dnnl::stream stream{engine};
+  dnnl::matmul matmul;
+  dnnl::memory ma, mb, mc;
+#endif
+
+  BatchedRunner(Impl i, Case c, int64_t bt, int t, float* a, float* b, float* cc) : impl(i), cs(c), batch(bt), threads(t) {
+#if VIGT_HAVE_DNNL
+    if (impl == Impl::onednn) {
+      using dt = dnnl::memory::data_type;
+      using tag = dnnl::memory::format_tag;
+      const dnnl::memory::desc a_md({batch, cs.m, cs.k}, dt::f32, tag::abc);
+      const dnnl::memory::desc b_md({batch, cs.k, cs.n}, dt::f32, cs.nt ? tag::acb : tag::abc);
+      const dnnl::memory::desc c_md({batch, cs.m, cs.n}, dt::f32, tag::abc);
+      const dnnl::matmul::primitive_desc pd(dnnl::matmul::desc(a_md, b_md, c_md), engine);
+      matmul = dnnl::matmul(pd);
+      ma = dnnl::memory(a_md, engine, a);
+      mb = dnnl::memory(b_md, engine, b);
+      mc = dnnl::memory(c_md, engine, cc);
+    }
+#endif
+  }
+
+  void run(const float* a, const float* b, float* c) {
+    const int64_t sa = cs.m * cs.k, sb = cs.k * cs.n, sc = cs.m * cs.n, ldb = cs.nt ? cs.k : cs.n;
+    switch (impl) {
+      case Impl::onednn:
+#if VIGT_HAVE_DNNL
+        matmul.execute(stream, {{DNNL_ARG_SRC, ma}, {DNNL_ARG_WEIGHTS, mb}, {DNNL_ARG_DST, mc}});
+        stream.wait();
+#endif
+        return;
+      case Impl::openblas:
+      case Impl::eigen: {
+        // These libraries have no batched SGEMM: one product per thread at a time, each single-threaded.
+        const Impl one = impl;
+#pragma omp parallel for num_threads(threads) schedule(static)
+        for (int64_t i = 0; i < batch; ++i) run_once(one, cs, a + i * sa, b + i * sb, c + i * sc);
+        return;
+      }
+      default:
+        vigt::cpu::sgemm_batched(Trans::no, cs.nt ? Trans::yes : Trans::no, cs.m, cs.n, cs.k, 1.0f, a, cs.k, sa, b,
+                                 ldb, sb, 0.0f, c, cs.n, sc, batch, variant_of(impl));
+    }
+  }
+};
+
+void bench_sgemm_batched(benchmark::State& state, Impl impl, Case cs, int64_t batch, int threads) {
+  set_threads(impl, threads);
+  if (impl == Impl::eigen) Eigen::setNbThreads(1);
+  if (impl == Impl::openblas) set_threads(Impl::vigt, threads);  // OpenBLAS single-threaded inside omp
+  Buffers buf(size_t(batch * cs.m * cs.k), size_t(batch * cs.k * cs.n), size_t(batch * cs.m * cs.n));
+  BatchedRunner runner(impl, cs, batch, threads, buf.a.data(), buf.b.data(), buf.c.data());
+  runner.run(buf.a.data(), buf.b.data(), buf.c.data());
+  const double t0 = omp_get_wtime();
+  for (auto _ : state) {
+    runner.run(buf.a.data(), buf.b.data(), buf.c.data());
+    benchmark::ClobberMemory();
+  }
+  const double wall = omp_get_wtime() - t0;
+  set_counters(state, 2.0 * double(batch) * double(cs.m) * double(cs.n) * double(cs.k), threads, wall);
+}
+
+std::string case_name(const char* impl, const char* op, const Case& cs, int threads, int64_t batch = 0) {
+  std::string name = std::string(impl) + "/" + op + "/" + (cs.nt ? "NT" : "NN") + "/";
+  if (batch > 0) name += std::to_string(batch) + "x";
+  name += std::to_string(cs.m) + "x" + std::to_string(cs.n) + "x" + std::to_string(cs.k);
+  return name + "/threads:" + std::to_string(threads);
+}
+
+bool available(Impl impl) {
+#if !VIGT_HAVE_DNNL
+  if (impl == Impl::onednn) return false;
+#endif
+#if !VIGT_HAVE_OPENBLAS
+  if (impl == Impl::openblas) return false;
+#endif
+  return true;
+}
+
+void register_all() {
+  for (int t : {1, 2}) {
+    benchmark::RegisterBenchmark(("peak/fma/threads:" + std::to_string(t)).c_str(),
+                                 [t](benchmark::State& s) { bench_peak(s, t); })
+        ->Unit(benchmark::kMillisecond);
+  }
+  const Impl impls[] = {Impl::vigt, Impl::onednn, Impl::openblas, Impl::eigen};
+  const Case big[] = {{1024, 1024, 1024, false}, {2048, 2048, 2048, false}, {2304, 768, 768, false},
+                      {2304, 3072, 768, false},  {1024, 1024, 4096, false}};
+  // The model's small and skinny products (no-pack path): per-head attention and the decoder MLP.
+  const Case small[] = {{216, 216, 64, true}, {216, 64, 216, false}, {65536, 64, 64, false}, {65536, 16, 64, false}};
+  for (const Case& base : big)
+    for (bool nt : {false, true})
+      for (int t : {1, 2})
+        for (Impl impl : impls) {
+          if (!available(impl)) continue;
+          const Case cs{base.m, base.n, base.k, nt};
+          benchmark::RegisterBenchmark(case_name(impl_name(impl), "sgemm", cs, t).c_str(),
+                                       [=](benchmark::State& s) { bench_sgemm(s, impl, cs, t); })
+                    ->Unit(benchmark::kMillisecond);
+        }
+  for (const Case& cs : small)
+    for (int t : {1, 2})
+      for (Impl impl : impls) {
+        if (!available(impl)) continue;
+        benchmark::RegisterBenchmark(case_name(impl_name(impl), "sgemm", cs, t).c_str(),
+                                     [=](benchmark::State& s) { bench_sgemm(s, impl, cs, t); })
+                ->Unit(benchmark::kMicrosecond);
+      }
+  for (bool nt : {false, true})
+    for (int t : {1, 2})
+      for (Impl impl : impls) {
+        if (!available(impl)) continue;
+        const Case cs{64, 64, 64, nt};
+        benchmark::RegisterBenchmark(case_name(impl_name(impl), "sgemm_batched", cs, t, 96).c_str(),
+                                     [=](benchmark::State& s) { bench_sgemm_batched(s, impl, cs, 96, t); })
+                ->Unit(benchmark::kMicrosecond);
+      }
+  // The teaching ladder (blislab step0..3) at sizes the naive loop can finish.
+  for (int64_t d : {256, 512})
+    for (Impl impl : {Impl::vigt_naive, Impl::vigt_blocked, Impl::vigt_packed, Impl::vigt_simd, Impl::vigt})
+      for (int t : {1, 2}) {
+        if ((impl == Impl::vigt_naive || impl == Impl::vigt_blocked) && t > 1) continue;  // single-threaded
+        const Case cs{d, d, d, false};
+        benchmark::RegisterBenchmark(case_name(impl_name(impl), "sgemm", cs, t).c_str(),
+                                     [=](benchmark::State& s) { bench_sgemm(s, impl, cs, t); })
+                ->Unit(benchmark::kMillisecond);
+      }
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  benchmark::Initialize(&argc, argv);
+  if (benchmark::ReportUnrecognizedArguments(argc, argv)) return 1;
+#if !VIGT_HAVE_DNNL
+  std::fprintf(stderr, "bench_gemm: oneDNN was not found at configure time (libdnnl-dev); onednn/* skipped\n");
+#endif
+#if !VIGT_HAVE_OPENBLAS
+  std::fprintf(stderr, "bench_gemm: OpenBLAS was not found at configure time (libopenblas-dev); openblas/* skipped\n");
+#endif
+  for (int t : {1, 2}) calibrate_peak(t);
+  for (const auto& [t, gflops] : measured_peak())
+    std::fprintf(stderr, "bench_gemm: FMA peak calibration %d thread(s): %.1f GFLOP/s\n", t, gflops);
+  register_all();
+  benchmark::RunSpecifiedBenchmarks();
+  benchmark::Shutdown();
+  return 0;
+}
