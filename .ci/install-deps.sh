@@ -8,6 +8,7 @@ packages=(
   build-essential cmake ninja-build pkg-config
   libeigen3-dev doctest-dev libbenchmark-dev
   nlohmann-json3-dev libstb-dev libcli11-dev libnanoflann-dev
+  libopenblas-dev libdnnl-dev
 )
 missing=()
 for p in "${packages[@]}"; do
