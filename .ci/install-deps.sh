@@ -9,6 +9,7 @@ packages=(
   libeigen3-dev doctest-dev libbenchmark-dev
   nlohmann-json3-dev libstb-dev libcli11-dev libnanoflann-dev
   libopenblas-dev libdnnl-dev
+  libjpeg62-turbo-dev
 )
 missing=()
 for p in "${packages[@]}"; do

@@ -276,7 +276,7 @@ Frame load_frame(const fs::path& dir, const LoadOptions& options) {
     const int64_t calib_w = optional_int(cj, "width", where, calib_name);
     const int64_t calib_h = optional_int(cj, "height", where, calib_name);
     if (options.load_images) {
-      cam.image = decode_image(cam.file);
+      cam.image = decode_image(cam.file, options.jpeg_decoder);
       cam.height = cam.image.size(1);
       cam.width = cam.image.size(2);
       if ((calib_w && calib_w != cam.width) || (calib_h && calib_h != cam.height))

@@ -10,6 +10,7 @@
 #include <string>
 #include <vector>
 
+#include "data/image_io.h"
 #include "tensor/tensor.h"
 
 namespace vigt::data {
@@ -52,6 +53,8 @@ struct LoadOptions {
   bool drop_ego_box = true;
   EgoBox ego_box;
   bool load_images = true;  // false: calibration and LiDAR only (images stay undefined)
+  // stb by default; libjpeg_turbo decodes exactly as PIL does (data/image_io.h).
+  JpegDecoder jpeg_decoder = JpegDecoder::stb;
 };
 
 struct FilterCounts {

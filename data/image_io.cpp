@@ -2,18 +2,100 @@
 
 #include <stb/stb_image.h>
 
+#include <csetjmp>
+#include <cstdio>
 #include <fstream>
 #include <limits>
 #include <memory>
 #include <vector>
 
+// libjpeg's header needs size_t and FILE declared first.
+#include <jpeglib.h>
+
 #include "data/data_error.h"
 
 namespace vigt::data {
+namespace {
 
-Tensor decode_image_bytes(const unsigned char* bytes, size_t size, const std::string& name) {
+// Packed HWC RGB -> u8 [3, H, W].
+Tensor hwc_to_chw(const unsigned char* src, int64_t h, int64_t w) {
+  Tensor out = empty({3, h, w}, DType::u8);
+  uint8_t* dst = out.data<uint8_t>();
+  const int64_t plane = h * w;
+  for (int64_t p = 0; p < plane; ++p) {
+    dst[p] = src[3 * p + 0];
+    dst[plane + p] = src[3 * p + 1];
+    dst[2 * plane + p] = src[3 * p + 2];
+  }
+  return out;
+}
+
+bool is_jpeg(const unsigned char* bytes, size_t size) {
+  return size >= 3 && bytes[0] == 0xFF && bytes[1] == 0xD8 && bytes[2] == 0xFF;
+}
+
+// libjpeg reports errors through a callback that must not return; we longjmp back out of the
+// decode. Corrupt-data warnings (a truncated file, bad Huffman codes) are errors here too: libjpeg
+// would otherwise fill the rest with grey and succeed, and PIL refuses such files as well.
+struct JpegErrors {
+  jpeg_error_mgr mgr;
+  std::jmp_buf jump;
+  char message[JMSG_LENGTH_MAX];
+};
+
+[[noreturn]] void jpeg_on_error(j_common_ptr cinfo) {
+  auto* e = reinterpret_cast<JpegErrors*>(cinfo->err);
+  (*cinfo->err->format_message)(cinfo, e->message);
+  std::longjmp(e->jump, 1);
+}
+
+void jpeg_on_message(j_common_ptr cinfo, int level) {
+  if (level < 0) jpeg_on_error(cinfo);  // level -1: a warning about corrupt data
+}
+
+// Only trivially destructible locals live in this frame, so the longjmp skips no destructor; the
+// pixels go into the caller's vector. Returns false with `message` set on failure.
+bool jpeg_decode_rgb(const unsigned char* bytes, size_t size, std::vector<unsigned char>& rgb, int64_t& h, int64_t& w,
+                     JpegErrors& errors) {
+  jpeg_decompress_struct cinfo;
+  cinfo.err = jpeg_std_error(&errors.mgr);
+  errors.mgr.error_exit = jpeg_on_error;
+  errors.mgr.emit_message = jpeg_on_message;
+  if (setjmp(errors.jump)) {
+    jpeg_destroy_decompress(&cinfo);
+    return false;
+  }
+  jpeg_create_decompress(&cinfo);
+  jpeg_mem_src(&cinfo, bytes, static_cast<unsigned long>(size));
+  jpeg_read_header(&cinfo, TRUE);
+  cinfo.out_color_space = JCS_RGB;  // greyscale and YCbCr both come out as RGB, like PIL's convert('RGB')
+  jpeg_start_decompress(&cinfo);
+  h = cinfo.output_height;
+  w = cinfo.output_width;
+  rgb.resize(size_t(h * w * 3));
+  while (cinfo.output_scanline < cinfo.output_height) {
+    JSAMPROW row = rgb.data() + size_t(cinfo.output_scanline) * size_t(w) * 3;
+    jpeg_read_scanlines(&cinfo, &row, 1);
+  }
+  jpeg_finish_decompress(&cinfo);
+  jpeg_destroy_decompress(&cinfo);
+  return true;
+}
+
+}  // namespace
+
+Tensor decode_image_bytes(const unsigned char* bytes, size_t size, const std::string& name, JpegDecoder jpeg) {
   if (size == 0) throw DataError(name, "image file is empty");
   if (size > size_t(std::numeric_limits<int>::max())) throw DataError(name, "image file is larger than 2 GiB");
+  if (jpeg == JpegDecoder::libjpeg_turbo && is_jpeg(bytes, size)) {
+    std::vector<unsigned char> rgb;
+    int64_t h = 0, w = 0;
+    JpegErrors errors{};
+    if (!jpeg_decode_rgb(bytes, size, rgb, h, w, errors))
+      throw DataError(name, std::string("cannot decode image (libjpeg-turbo: ") + errors.message + ")");
+    if (h <= 0 || w <= 0) throw DataError(name, "decoded image has no pixels");
+    return hwc_to_chw(rgb.data(), h, w);
+  }
   int w = 0, h = 0, channels_in_file = 0;
   // Ask for 3 components: stb converts grey / grey+alpha / RGBA to RGB itself.
   std::unique_ptr<unsigned char, void (*)(void*)> pixels(
@@ -23,20 +105,10 @@ Tensor decode_image_bytes(const unsigned char* bytes, size_t size, const std::st
     throw DataError(name, std::string("cannot decode image (stb_image: ") + (why ? why : "unknown reason") + ")");
   }
   if (w <= 0 || h <= 0) throw DataError(name, "decoded image has no pixels");
-  Tensor out = empty({3, h, w}, DType::u8);
-  uint8_t* dst = out.data<uint8_t>();
-  const unsigned char* src = pixels.get();
-  const int64_t plane = int64_t(h) * w;
-  // HWC -> CHW.
-  for (int64_t p = 0; p < plane; ++p) {
-    dst[p] = src[3 * p + 0];
-    dst[plane + p] = src[3 * p + 1];
-    dst[2 * plane + p] = src[3 * p + 2];
-  }
-  return out;
+  return hwc_to_chw(pixels.get(), h, w);
 }
 
-Tensor decode_image(const std::filesystem::path& path) {
+Tensor decode_image(const std::filesystem::path& path, JpegDecoder jpeg) {
   const std::string name = path.string();
   std::error_code ec;
   if (!std::filesystem::is_regular_file(path, ec)) throw DataError(name, "camera image file does not exist");
@@ -48,7 +120,7 @@ Tensor decode_image(const std::filesystem::path& path) {
   f.seekg(0);
   if (size > 0 && !f.read(reinterpret_cast<char*>(bytes.data()), size))
     throw DataError(name, "short read of the camera image");
-  return decode_image_bytes(bytes.data(), bytes.size(), name);
+  return decode_image_bytes(bytes.data(), bytes.size(), name, jpeg);
 }
 
 }  // namespace vigt::data

@@ -62,18 +62,18 @@ struct TempFrame {
     std::ofstream f(dir / name, std::ios::binary);
     f.write(bytes.data(), std::streamsize(bytes.size()));
   }
-  Frame load() const {
+  Frame load(const LoadOptions& options = {}) const {
     write_bytes("calib.json", calib.dump(1));
     write_bytes("sweep.pcd.bin", std::string(reinterpret_cast<const char*>(points.data()), points.size() * sizeof(float)));
-    return load_frame(dir);
+    return load_frame(dir, options);
   }
 };
 
 // The DataError message of loading `frame`, or "" when it loaded (or threw something else, which
 // the caller's checks then reject).
-std::string load_error(const TempFrame& frame) {
+std::string load_error(const TempFrame& frame, const LoadOptions& options = {}) {
   try {
-    frame.load();
+    frame.load(options);
   } catch (const DataError& e) {
     return e.what();
   }
@@ -110,25 +110,33 @@ TEST_CASE("data/frame_errors/missing_camera_image") {
 }
 
 TEST_CASE("data/frame_errors/corrupt_jpeg") {
+  for (const JpegDecoder decoder : {JpegDecoder::stb, JpegDecoder::libjpeg_turbo}) {
+  CAPTURE(int(decoder));
+  LoadOptions o;
+  o.jpeg_decoder = decoder;
   TempFrame t;
   t.calib["cameras"]["CAM_FRONT"]["file"] = "front.jpg";
   // A JPEG start-of-image marker and then garbage; and separately a truncated real JPEG.
   t.write_bytes("front.jpg", std::string("\xFF\xD8\xFF\xE0\x00\x10JFIF\x00", 11) + std::string(200, '\x5a'));
-  std::string e = load_error(t);
+  std::string e = load_error(t, o);
   CHECK(contains(e, "front.jpg"));
   CHECK(contains(e, "cannot decode image"));
   std::vector<uint8_t> rgb(8 * 6 * 3, 128);
   REQUIRE(stbi_write_jpg((t.dir / "front.jpg").c_str(), 8, 6, 3, rgb.data(), 90) != 0);
-  CHECK(t.load().cameras.size() == 2);  // the intact JPEG loads
+  CHECK(t.load(o).cameras.size() == 2);  // the intact JPEG loads
   std::ifstream in(t.dir / "front.jpg", std::ios::binary);
   const std::string whole((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
   in.close();
-  t.write_bytes("front.jpg", whole.substr(0, 40));
-  e = load_error(t);
-  CHECK(contains(e, "front.jpg"));
-  CHECK(contains(e, "cannot decode image"));
+  for (const size_t keep : {size_t(40), whole.size() - 20}) {  // cut in the header, then in the scan
+    t.write_bytes("front.jpg", whole.substr(0, keep));
+    e = load_error(t, o);
+    CAPTURE(keep);
+    CHECK(contains(e, "front.jpg"));
+    CHECK(contains(e, "cannot decode image"));
+  }
   t.write_bytes("front.jpg", "");
-  CHECK(contains(load_error(t), "empty"));
+  CHECK(contains(load_error(t, o), "empty"));
+  }
 }
 
 TEST_CASE("data/frame_errors/image_size_disagrees_with_calib") {

@@ -117,34 +117,97 @@ TEST_CASE("data/preprocess/normalize_matches_fixture") {
   CHECK(mismatches == 0);
 }
 
-TEST_CASE("data/preprocess/real_frame_vs_images_u8") {
+namespace {
+
+struct DecodeStats {
+  int64_t sha_equal = 0;                              // cameras whose decode hashes like PIL's
+  int64_t differ = 0, total = 0, max_diff = 0;        // resized to S=56 vs the fixture's images_u8
+  double sum_diff = 0;
+};
+
+DecodeStats compare_with_images_u8(JpegDecoder decoder) {
   const nlohmann::json config = fixture_config();
   const SafetensorsFile io = SafetensorsFile::open(vigt::test::shared_path(kIo).string());
   const Tensor ref = io.get("images_u8");
-  const Frame frame = load_frame(vigt::test::shared_path("data/nuscenes-sample"));
+  LoadOptions options;
+  options.jpeg_decoder = decoder;
+  const Frame frame = load_frame(vigt::test::shared_path("data/nuscenes-sample"), options);
   REQUIRE(frame.cameras.size() == 6);
-  ImagePreprocessor pre(56);
-  int64_t differ = 0, total = 0, max_diff = 0, sha_equal = 0;
-  double sum_diff = 0;
+  ImagePreprocessor pre(ref.size(2));  // S = 56, the fixture's shortest side
+  DecodeStats st;
   for (int64_t cam = 0; cam < 6; ++cam) {
     const auto& entry = config["cameras"][size_t(cam)];
     REQUIRE(entry["channel"].get<std::string>() == frame.cameras[size_t(cam)].channel);
     const Tensor& image = frame.cameras[size_t(cam)].image;
     const auto hwc = to_hwc(image);
-    const bool same = vigt::test::sha256_hex(hwc.data(), hwc.size()) == entry["decoded_rgb_sha256"].get<std::string>();
-    sha_equal += same;
+    st.sha_equal += vigt::test::sha256_hex(hwc.data(), hwc.size()) == entry["decoded_rgb_sha256"].get<std::string>();
     const auto ours = to_vector(pre.resize_u8(image));
     const auto want = to_vector(view::select(ref, 0, cam));
     REQUIRE(ours.size() == want.size());
     for (size_t i = 0; i < ours.size(); ++i) {
       const int64_t d = int64_t(std::abs(ours[i] - want[i]));
+      st.differ += d != 0;
+      st.max_diff = std::max(st.max_diff, d);
+      st.sum_diff += double(d);
+      ++st.total;
+    }
+  }
+  return st;
+}
+
+}  // namespace
+
+TEST_CASE("data/preprocess/real_frame_libjpeg_is_bit_exact") {
+  // libjpeg-turbo with default settings is PIL's decoder: the decoded buffers must hash like
+  // config.json's decoded_rgb_sha256, and then the whole uint8 path (decode, antialiased resize,
+  // round half to even) must reproduce images_u8 exactly - no tolerance.
+  const DecodeStats st = compare_with_images_u8(JpegDecoder::libjpeg_turbo);
+  MESSAGE("libjpeg-turbo: sha256 equal for " << st.sha_equal << "/6; images_u8: " << st.differ << "/" << st.total << " differ");
+  CHECK(st.sha_equal == 6);
+  CHECK(st.total == 6 * 3 * 56 * 99);
+  CHECK(st.differ == 0);
+}
+
+TEST_CASE("data/preprocess/real_frame_stb_within_one_level") {
+  // stb_image decodes JPEG with its own IDCT and chroma upsampling, so its pixels differ from
+  // PIL's (measured here: 0/6 hashes equal; full-resolution differences in the next test). The
+  // resize averages ~16x16 source pixels per output, which shrinks per-pixel decode noise, so the
+  // uint8 result may only flip a rounding: at most 1 level, measured 4343/99792 values (4.4 %,
+  // mean 0.044). The bound on the fraction (10 %) leaves room for another stb version while still
+  // failing if the resize itself went wrong (a broken filter moves most values).
+  const DecodeStats st = compare_with_images_u8(JpegDecoder::stb);
+  MESSAGE("stb_image: sha256 equal for " << st.sha_equal << "/6; images_u8: " << st.differ << "/" << st.total
+          << " values differ, max " << st.max_diff << ", mean " << st.sum_diff / double(st.total));
+  CHECK(st.total == 6 * 3 * 56 * 99);
+  CHECK(st.max_diff <= 1);
+  CHECK(double(st.differ) < 0.10 * double(st.total));
+}
+
+TEST_CASE("data/preprocess/stb_vs_libjpeg_full_resolution") {
+  // How far stb's decode is from PIL's (= libjpeg-turbo's, proven by the hashes above) before any
+  // resize; reported, and bounded loosely (JPEG decoders that both follow the standard agree to a
+  // few levels; a wrong colour conversion or upsampling would be off by tens).
+  const auto files = load_frame(vigt::test::shared_path("data/nuscenes-sample"), [] {
+    LoadOptions o;
+    o.load_images = false;
+    return o;
+  }()).cameras;
+  int64_t differ = 0, total = 0, max_diff = 0;
+  double sum = 0;
+  for (const CameraView& cam : files) {
+    const Tensor a = decode_image(cam.file, JpegDecoder::stb), b = decode_image(cam.file, JpegDecoder::libjpeg_turbo);
+    REQUIRE(a.shape() == b.shape());
+    const uint8_t *pa = a.data<uint8_t>(), *pb = b.data<uint8_t>();
+    for (int64_t i = 0; i < a.numel(); ++i) {
+      const int64_t d = std::abs(int64_t(pa[i]) - int64_t(pb[i]));
       differ += d != 0;
       max_diff = std::max(max_diff, d);
-      sum_diff += double(d);
+      sum += double(d);
       ++total;
     }
   }
-  MESSAGE("decoded RGB sha256 equal to PIL's for " << sha_equal << "/6 cameras; images_u8: " << differ << "/" << total
-          << " values differ, max " << max_diff << ", mean " << sum_diff / double(total));
-  CHECK(total == ref.numel());
+  MESSAGE("stb vs libjpeg-turbo at 1600x900: " << differ << "/" << total << " values differ ("
+          << 100.0 * double(differ) / double(total) << " %), max " << max_diff << ", mean " << sum / double(total));
+  CHECK(differ > 0);  // if this fails stb became PIL-exact: tighten real_frame_stb_within_one_level to 0
+  CHECK(max_diff <= 16);
 }
