@@ -1,1 +1,1 @@
-# placeholder until the layer has sources
+vigt_layer_library(vigt_nn DIRS . DEPS vigt_autograd)

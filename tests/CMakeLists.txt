@@ -1,5 +1,6 @@
 find_package(doctest REQUIRED)
 include(doctest)
+set(VIGT_TESTS_DIR "${CMAKE_CURRENT_SOURCE_DIR}")
 
 # vigt_test(<name> SOURCES ... DEPS ... [LABELS ...]): one doctest executable; every TEST_CASE
 # becomes its own CTest test (doctest_discover_tests), so `ctest -R op/add` runs one case.
@@ -12,7 +13,7 @@ function(vigt_test name)
   add_executable(${name} ${ARG_SOURCES} $<TARGET_OBJECTS:vigt_test_main>)
   target_link_libraries(${name} PRIVATE ${ARG_DEPS} doctest::doctest)
   target_compile_definitions(${name} PRIVATE VIGT_SHARED_DEFAULT="${VIGT_SHARED_DIR}")
-  target_include_directories(${name} PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
+  target_include_directories(${name} PRIVATE ${VIGT_TESTS_DIR} ${CMAKE_CURRENT_SOURCE_DIR})
   vigt_target_warnings(${name})
   set(props)
   if(ARG_LABELS)

@@ -93,4 +93,29 @@ void reduce(ReduceOp op, const Tensor& x, const std::vector<int64_t>& dims, cons
   });
 }
 
+namespace {
+template <typename T>
+double sum_of_squares_typed(const T* p, int64_t n) {
+  // Fixed-size blocks summed in block order: the same result at any thread count.
+  constexpr int64_t kBlock = 4096;
+  const int64_t blocks = (n + kBlock - 1) / kBlock;
+  std::vector<double> partial(size_t(blocks), 0.0);
+#pragma omp parallel for schedule(static) if (n > 262144)
+  for (int64_t b = 0; b < blocks; ++b) {
+    double s = 0;
+    const int64_t end = std::min(n, (b + 1) * kBlock);
+    for (int64_t i = b * kBlock; i < end; ++i) s += double(p[i]) * double(p[i]);
+    partial[size_t(b)] = s;
+  }
+  double total = 0;
+  for (double s : partial) total += s;
+  return total;
+}
+}  // namespace
+
+double sum_of_squares(const Tensor& x) {
+  Tensor c = contiguous_copy(x);
+  return VIGT_DISPATCH_FLOATING(c.dtype(), "sum_of_squares", [&] { return sum_of_squares_typed(c.data<scalar_t>(), c.numel()); });
+}
+
 }  // namespace vigt::cpu

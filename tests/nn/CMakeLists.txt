@@ -1,0 +1,1 @@
+vigt_test(test_nn SOURCES test_module.cpp test_optim.cpp DEPS vigt_nn LABELS nn)
