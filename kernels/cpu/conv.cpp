@@ -1,0 +1,319 @@
+// conv2d / conv_transpose2d as im2col + GEMM; see conv.h for shapes and the NCHW argument.
+//
+// im2col turns image n into col [C*kh*kw, Ho*Wo], row r = (c, ki, kj), column p = (oy, ox):
+//     col[r][p] = x[n, c, oy*sh - ph + ki, ox*sw - pw + kj]   (0 outside the image)
+// so conv2d is one GEMM per image, out[n] = W x col, and its two backward products are
+//     grad_W += grad_out[n] x col^T           (sum over images, in order)
+//     grad_col = W^T x grad_out[n], then col2im: x-gradient[n, c, iy, ix] += grad_col[r][p]
+// col2im is the adjoint scatter of im2col. It runs one channel plane per thread (a plane is touched
+// only by the rows of its own channel), each in a fixed (ki, kj, oy, ox) order: deterministic, no
+// atomics. conv_transpose2d is conv2d's input-gradient with the roles swapped: its forward is
+// "W^T x then col2im" and its backward is "im2col then W x" - the same two helpers.
+#include "kernels/cpu/conv.h"
+
+#include <omp.h>
+
+#include <algorithm>
+#include <stdexcept>
+#include <string>
+
+#include "kernels/cpu/gemm.h"
+#include "tensor/view.h"
+
+namespace vigt::cpu {
+
+namespace {
+
+// Below this many column elements im2col/col2im stay on the calling thread (fork cost ~ a few us).
+constexpr int64_t kParallelElems = 1 << 15;
+
+void gemm(Trans ta, Trans tb, int64_t m, int64_t n, int64_t k, float alpha, const float* a, int64_t lda,
+          const float* b, int64_t ldb, float beta, float* c, int64_t ldc) {
+  sgemm(ta, tb, m, n, k, alpha, a, lda, b, ldb, beta, c, ldc);
+}
+void gemm(Trans ta, Trans tb, int64_t m, int64_t n, int64_t k, double alpha, const double* a, int64_t lda,
+          const double* b, int64_t ldb, double beta, double* c, int64_t ldc) {
+  dgemm(ta, tb, m, n, k, alpha, a, lda, b, ldb, beta, c, ldc);
+}
+
+// The output columns ox whose input column ix = ox*s - p + k lies in [0, size): [lo, hi).
+void valid_range(int64_t size, int64_t out, int64_t s, int64_t p, int64_t k, int64_t& lo, int64_t& hi) {
+  const int64_t a = p - k;  // ox*s >= a
+  lo = a <= 0 ? 0 : (a + s - 1) / s;
+  const int64_t b = size - 1 + p - k;  // ox*s <= b
+  hi = b < 0 ? 0 : std::min(out, b / s + 1);
+  if (hi < lo) hi = lo;
+}
+
+// A plane stack [C, H, W] read through arbitrary strides.
+template <typename T>
+struct PlaneView {
+  const T* base;
+  int64_t c, h, w;     // sizes
+  int64_t sc, sh, sw;  // strides in elements
+};
+
+template <typename T>
+PlaneView<T> image_view(const Tensor& t, int64_t n) {
+  return {t.data<T>() + n * t.stride(0), t.size(1), t.size(2), t.size(3), t.stride(1), t.stride(2), t.stride(3)};
+}
+
+// col [C*kh*kw, Ho*Wo] (contiguous) from one image.
+template <typename T>
+void im2col(const PlaneView<T>& x, const Conv2dGeometry& g, int64_t ho, int64_t wo, T* col) {
+  const int64_t rows = x.c * g.kh * g.kw, cols = ho * wo;
+  auto row = [&](int64_t r) {
+    const int64_t c = r / (g.kh * g.kw), ki = (r / g.kw) % g.kh, kj = r % g.kw;
+    T* dst = col + r * cols;
+    int64_t lo, hi;
+    valid_range(x.w, wo, g.sw, g.pw, kj, lo, hi);
+    const T* plane = x.base + c * x.sc;
+    for (int64_t oy = 0; oy < ho; ++oy) {
+      T* d = dst + oy * wo;
+      const int64_t iy = oy * g.sh - g.ph + ki;
+      if (iy < 0 || iy >= x.h) { std::fill(d, d + wo, T(0)); continue; }
+      std::fill(d, d + lo, T(0));
+      const T* src = plane + iy * x.sh + (lo * g.sw - g.pw + kj) * x.sw;
+      const int64_t step = g.sw * x.sw;
+      for (int64_t ox = lo; ox < hi; ++ox, src += step) d[ox] = *src;
+      std::fill(d + hi, d + wo, T(0));
+    }
+  };
+  if (rows * cols >= kParallelElems && rows > 1 && !omp_in_parallel()) {
+#pragma omp parallel for schedule(static)
+    for (int64_t r = 0; r < rows; ++r) row(r);
+  } else {
+    for (int64_t r = 0; r < rows; ++r) row(r);
+  }
+}
+
+// plane [C, H, W] (contiguous) += col2im(col); the adjoint of im2col. One channel per thread.
+template <typename T>
+void col2im(const T* col, int64_t c_count, int64_t h, int64_t w, const Conv2dGeometry& g, int64_t ho, int64_t wo, T* plane) {
+  const int64_t cols = ho * wo;
+  auto channel = [&](int64_t c) {
+    T* dst = plane + c * h * w;
+    for (int64_t ki = 0; ki < g.kh; ++ki) {
+      for (int64_t kj = 0; kj < g.kw; ++kj) {
+        const T* src = col + ((c * g.kh + ki) * g.kw + kj) * cols;
+        int64_t lo, hi;
+        valid_range(w, wo, g.sw, g.pw, kj, lo, hi);
+        for (int64_t oy = 0; oy < ho; ++oy) {
+          const int64_t iy = oy * g.sh - g.ph + ki;
+          if (iy < 0 || iy >= h) continue;
+          T* d = dst + iy * w + (lo * g.sw - g.pw + kj);
+          const T* s = src + oy * wo;
+          for (int64_t ox = lo; ox < hi; ++ox, d += g.sw) *d += s[ox];
+        }
+      }
+    }
+  };
+  if (c_count * g.kh * g.kw * cols >= kParallelElems && c_count > 1 && !omp_in_parallel()) {
+#pragma omp parallel for schedule(static)
+    for (int64_t c = 0; c < c_count; ++c) channel(c);
+  } else {
+    for (int64_t c = 0; c < c_count; ++c) channel(c);
+  }
+}
+
+// Rows of out [N, O, P] (contiguous) set to bias[o], or to 0 without a bias: the GEMM then
+// accumulates onto it with beta = 1, which saves a separate pass over the output.
+template <typename T>
+void fill_bias(const Tensor& bias, int64_t n_img, int64_t o_count, int64_t p, T* out) {
+  for (int64_t n = 0; n < n_img; ++n)
+    for (int64_t o = 0; o < o_count; ++o) {
+      const T v = bias.defined() ? bias.data<T>()[o * bias.stride(0)] : T(0);
+      std::fill(out + (n * o_count + o) * p, out + (n * o_count + o + 1) * p, v);
+    }
+}
+
+// grad_bias[o] = sum over n, p of grad_out[n, o, p] (contiguous), accumulated in double in a fixed order.
+template <typename T>
+void bias_grad(const T* gy, int64_t n_img, int64_t o_count, int64_t p, const Tensor& grad_bias) {
+  T* gb = grad_bias.data<T>();
+  for (int64_t o = 0; o < o_count; ++o) {
+    double s = 0;
+    for (int64_t n = 0; n < n_img; ++n) {
+      const T* row = gy + (n * o_count + o) * p;
+      for (int64_t i = 0; i < p; ++i) s += double(row[i]);
+    }
+    gb[o] = T(s);
+  }
+}
+
+// Whether each x[n, c] plane is one contiguous run of H*W pixels, so x[n] can be a GEMM operand
+// [C, H*W] with row stride stride(1) (a 1x1 conv's column matrix is x[n] itself).
+bool planes_are_rows(const Tensor& x) {
+  const int64_t hw = x.size(2) * x.size(3);
+  return x.stride(3) == 1 && x.stride(2) == x.size(3) && x.stride(1) >= hw;
+}
+
+bool is_pointwise(const Conv2dGeometry& g) { return g.kh == 1 && g.kw == 1 && g.sh == 1 && g.sw == 1 && g.ph == 0 && g.pw == 0; }
+
+void check_out(const Tensor& t, const Shape& expected, const char* what) {
+  if (t.shape() != expected || !t.is_contiguous())
+    throw std::invalid_argument(std::string("kernels/cpu/conv.cpp: ") + what + " must be a contiguous " + shape_str(expected) + " tensor, got " +
+                                shape_str(t.shape()) + (t.is_contiguous() ? "" : " (strided)"));
+}
+
+template <typename T>
+void conv2d_forward_typed(const Tensor& x_in, const Tensor& w_in, const Tensor& bias, const Conv2dGeometry& g, const Tensor& out) {
+  const int64_t n_img = x_in.size(0), c = x_in.size(1), h = x_in.size(2), w = x_in.size(3), o = w_in.size(0);
+  int64_t ho, wo;
+  conv2d_output_size(g, h, w, ho, wo, "conv2d");
+  check_out(out, {n_img, o, ho, wo}, "conv2d output");
+  const int64_t k = c * g.kh * g.kw, p = ho * wo;
+  const Tensor wc = contiguous_copy(w_in);
+  T* op = out.data<T>();
+  fill_bias<T>(bias, n_img, o, p, op);
+  if (is_pointwise(g)) {
+    // col would be x[n] itself: multiply it in place when its rows are contiguous pixel runs.
+    const Tensor x = planes_are_rows(x_in) ? x_in : contiguous_copy(x_in);
+    for (int64_t n = 0; n < n_img; ++n)
+      gemm(Trans::no, Trans::no, o, p, k, T(1), wc.data<T>(), k, x.data<T>() + n * x.stride(0), x.stride(1), T(1), op + n * o * p, p);
+    return;
+  }
+  Tensor col = empty({k, p}, x_in.dtype());  // the workspace, reused by every image (pool-cached)
+  for (int64_t n = 0; n < n_img; ++n) {
+    im2col(image_view<T>(x_in, n), g, ho, wo, col.data<T>());
+    gemm(Trans::no, Trans::no, o, p, k, T(1), wc.data<T>(), k, col.data<T>(), p, T(1), op + n * o * p, p);
+  }
+}
+
+template <typename T>
+void conv2d_backward_typed(const Tensor& gy_in, const Tensor& x_in, const Tensor& w_in, const Conv2dGeometry& g,
+                           const Tensor& gx, const Tensor& gw, const Tensor& gb) {
+  const int64_t n_img = x_in.size(0), c = x_in.size(1), h = x_in.size(2), w = x_in.size(3), o = w_in.size(0);
+  int64_t ho, wo;
+  conv2d_output_size(g, h, w, ho, wo, "conv2d_backward");
+  if (gy_in.shape() != Shape{n_img, o, ho, wo})
+    throw std::invalid_argument("kernels/cpu/conv.cpp: conv2d_backward: grad_out " + shape_str(gy_in.shape()) + ", expected " + shape_str({n_img, o, ho, wo}));
+  const int64_t k = c * g.kh * g.kw, p = ho * wo;
+  const Tensor gyc = contiguous_copy(gy_in);
+  const T* gy = gyc.data<T>();
+  if (gb.defined()) { check_out(gb, {o}, "conv2d grad_bias"); bias_grad<T>(gy, n_img, o, p, gb); }
+  if (!gx.defined() && !gw.defined()) return;
+  if (gx.defined()) check_out(gx, x_in.shape(), "conv2d grad_x");
+  if (gw.defined()) check_out(gw, w_in.shape(), "conv2d grad_w");
+  const Tensor wc = contiguous_copy(w_in);
+  const bool pointwise = is_pointwise(g);
+  const Tensor x = pointwise && !planes_are_rows(x_in) ? contiguous_copy(x_in) : x_in;
+  Tensor col = pointwise ? Tensor() : empty({k, p}, x_in.dtype());
+  for (int64_t n = 0; n < n_img; ++n) {
+    const T* gyn = gy + n * o * p;
+    if (gw.defined()) {
+      const T* b = pointwise ? x.data<T>() + n * x.stride(0) : col.data<T>();
+      const int64_t ldb = pointwise ? x.stride(1) : p;
+      if (!pointwise) im2col(image_view<T>(x, n), g, ho, wo, col.data<T>());
+      gemm(Trans::no, Trans::yes, o, k, p, T(1), gyn, p, b, ldb, n == 0 ? T(0) : T(1), gw.data<T>(), k);
+    }
+    if (gx.defined()) {
+      T* gxn = gx.data<T>() + n * c * h * w;
+      if (pointwise) {
+        gemm(Trans::yes, Trans::no, k, p, o, T(1), wc.data<T>(), k, gyn, p, T(0), gxn, p);
+      } else {
+        gemm(Trans::yes, Trans::no, k, p, o, T(1), wc.data<T>(), k, gyn, p, T(0), col.data<T>(), p);
+        std::fill(gxn, gxn + c * h * w, T(0));
+        col2im(col.data<T>(), c, h, w, g, ho, wo, gxn);
+      }
+    }
+  }
+}
+
+// The conv2d geometry that maps the transposed conv's output [Ho, Wo] back onto x's [H, W].
+void check_transpose_geometry(const Conv2dGeometry& g, int64_t h, int64_t w, int64_t ho, int64_t wo, const char* op) {
+  int64_t h2, w2;
+  conv2d_output_size(g, ho, wo, h2, w2, op);
+  if (h2 != h || w2 != w)
+    throw std::invalid_argument(std::string("kernels/cpu/conv.cpp: ") + op + ": output " + std::to_string(ho) + "x" + std::to_string(wo) +
+                                " does not map back onto the input " + std::to_string(h) + "x" + std::to_string(w) + " (output_padding >= stride?)");
+}
+
+template <typename T>
+void conv_transpose2d_forward_typed(const Tensor& x_in, const Tensor& w_in, const Tensor& bias, const Conv2dGeometry& g, const Tensor& out) {
+  const int64_t n_img = x_in.size(0), c = x_in.size(1), h = x_in.size(2), w = x_in.size(3), o = w_in.size(1);
+  const int64_t ho = out.size(2), wo = out.size(3);
+  check_out(out, {n_img, o, ho, wo}, "conv_transpose2d output");
+  check_transpose_geometry(g, h, w, ho, wo, "conv_transpose2d");
+  const int64_t kk = o * g.kh * g.kw, hw = h * w, po = ho * wo;
+  const Tensor wc = contiguous_copy(w_in);  // [C, O*kh*kw]
+  const Tensor x = contiguous_copy(x_in);   // [N, C, H*W] rows for the GEMM
+  T* op = out.data<T>();
+  fill_bias<T>(bias, n_img, o, po, op);
+  if (is_pointwise(g)) {
+    for (int64_t n = 0; n < n_img; ++n)
+      gemm(Trans::yes, Trans::no, o, hw, c, T(1), wc.data<T>(), kk, x.data<T>() + n * c * hw, hw, T(1), op + n * o * po, po);
+    return;
+  }
+  Tensor col = empty({kk, hw}, x_in.dtype());
+  for (int64_t n = 0; n < n_img; ++n) {
+    gemm(Trans::yes, Trans::no, kk, hw, c, T(1), wc.data<T>(), kk, x.data<T>() + n * c * hw, hw, T(0), col.data<T>(), hw);
+    col2im(col.data<T>(), o, ho, wo, g, h, w, op + n * o * po);
+  }
+}
+
+template <typename T>
+void conv_transpose2d_backward_typed(const Tensor& gy, const Tensor& x_in, const Tensor& w_in, const Conv2dGeometry& g,
+                                     const Tensor& gx, const Tensor& gw, const Tensor& gb) {
+  const int64_t n_img = x_in.size(0), c = x_in.size(1), h = x_in.size(2), w = x_in.size(3), o = w_in.size(1);
+  if (gy.dim() != 4 || gy.size(0) != n_img || gy.size(1) != o)
+    throw std::invalid_argument("kernels/cpu/conv.cpp: conv_transpose2d_backward: grad_out " + shape_str(gy.shape()) + " does not match x " +
+                                shape_str(x_in.shape()) + " and w " + shape_str(w_in.shape()));
+  const int64_t ho = gy.size(2), wo = gy.size(3);
+  check_transpose_geometry(g, h, w, ho, wo, "conv_transpose2d_backward");
+  const int64_t kk = o * g.kh * g.kw, hw = h * w, po = ho * wo;
+  if (gb.defined()) {
+    check_out(gb, {o}, "conv_transpose2d grad_bias");
+    const Tensor gyc = contiguous_copy(gy);
+    bias_grad<T>(gyc.data<T>(), n_img, o, po, gb);
+  }
+  if (!gx.defined() && !gw.defined()) return;
+  if (gx.defined()) check_out(gx, x_in.shape(), "conv_transpose2d grad_x");
+  if (gw.defined()) check_out(gw, w_in.shape(), "conv_transpose2d grad_w");
+  const Tensor wc = contiguous_copy(w_in);
+  const Tensor x = gw.defined() ? contiguous_copy(x_in) : Tensor();
+  Tensor col = empty({kk, hw}, x_in.dtype());
+  for (int64_t n = 0; n < n_img; ++n) {
+    im2col(image_view<T>(gy, n), g, h, w, col.data<T>());  // [O*kh*kw, H*W]
+    if (gx.defined())
+      gemm(Trans::no, Trans::no, c, hw, kk, T(1), wc.data<T>(), kk, col.data<T>(), hw, T(0), gx.data<T>() + n * c * hw, hw);
+    if (gw.defined())
+      gemm(Trans::no, Trans::yes, c, kk, hw, T(1), x.data<T>() + n * c * hw, hw, col.data<T>(), hw, n == 0 ? T(0) : T(1), gw.data<T>(), kk);
+  }
+}
+
+}  // namespace
+
+void conv2d_output_size(const Conv2dGeometry& g, int64_t h, int64_t w, int64_t& ho, int64_t& wo, const char* op) {
+  if (g.kh < 1 || g.kw < 1 || g.sh < 1 || g.sw < 1 || g.ph < 0 || g.pw < 0)
+    throw std::invalid_argument(std::string(op) + ": kernel and stride must be >= 1 and padding >= 0, got kernel " + std::to_string(g.kh) + "x" +
+                                std::to_string(g.kw) + " stride " + std::to_string(g.sh) + "x" + std::to_string(g.sw) + " padding " +
+                                std::to_string(g.ph) + "x" + std::to_string(g.pw));
+  const int64_t eh = h + 2 * g.ph - g.kh, ew = w + 2 * g.pw - g.kw;
+  if (h < 1 || w < 1 || eh < 0 || ew < 0)
+    throw std::invalid_argument(std::string(op) + ": kernel " + std::to_string(g.kh) + "x" + std::to_string(g.kw) + " does not fit the input " +
+                                std::to_string(h) + "x" + std::to_string(w) + " padded by " + std::to_string(g.ph) + "x" + std::to_string(g.pw));
+  ho = eh / g.sh + 1;
+  wo = ew / g.sw + 1;
+}
+
+void conv2d_forward(const Tensor& x, const Tensor& w, const Tensor& bias, const Conv2dGeometry& g, const Tensor& out) {
+  VIGT_DISPATCH_FLOATING(x.dtype(), "conv2d", [&] { conv2d_forward_typed<scalar_t>(x, w, bias, g, out); });
+}
+
+void conv2d_backward(const Tensor& grad_out, const Tensor& x, const Tensor& w, const Conv2dGeometry& g,
+                     const Tensor& grad_x, const Tensor& grad_w, const Tensor& grad_bias) {
+  VIGT_DISPATCH_FLOATING(x.dtype(), "conv2d_backward", [&] { conv2d_backward_typed<scalar_t>(grad_out, x, w, g, grad_x, grad_w, grad_bias); });
+}
+
+void conv_transpose2d_forward(const Tensor& x, const Tensor& w, const Tensor& bias, const Conv2dGeometry& g, const Tensor& out) {
+  VIGT_DISPATCH_FLOATING(x.dtype(), "conv_transpose2d", [&] { conv_transpose2d_forward_typed<scalar_t>(x, w, bias, g, out); });
+}
+
+void conv_transpose2d_backward(const Tensor& grad_out, const Tensor& x, const Tensor& w, const Conv2dGeometry& g,
+                               const Tensor& grad_x, const Tensor& grad_w, const Tensor& grad_bias) {
+  VIGT_DISPATCH_FLOATING(x.dtype(), "conv_transpose2d_backward",
+                         [&] { conv_transpose2d_backward_typed<scalar_t>(grad_out, x, w, g, grad_x, grad_w, grad_bias); });
+}
+
+}  // namespace vigt::cpu
