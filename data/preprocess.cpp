@@ -1,6 +1,7 @@
 #include "data/preprocess.h"
 
 #include <algorithm>
+#include <atomic>
 #include <cmath>
 #include <stdexcept>
 #include <string>
@@ -83,28 +84,78 @@ AntialiasBilinearPlan::AntialiasBilinearPlan(ImageSize in, ImageSize out) : in_(
   vertical_ = make_axis(in.height, out.height);
 }
 
+namespace {
+
+// One output row of the width pass: d[x] = sum_j src[first[x] + j] * w[x][j], in tap order.
+// aten: output = t0 * w0, then output += tj * wj, which its AVX2/AVX512 builds (compiled with FMA
+// and GCC's default contraction) evaluate as fused multiply-adds; std::fma gives the same bits on
+// every machine.
+template <typename T>
+[[gnu::always_inline]] inline void width_row(const T* s, float* d, int64_t ow, const int64_t* first, const int64_t* count,
+                                             const float* weights, int64_t taps) {
+  for (int64_t x = 0; x < ow; ++x) {
+    const float* w = weights + x * taps;
+    const T* p = s + first[x];
+    float acc = float(p[0]) * w[0];
+    for (int64_t j = 1; j < count[x]; ++j) acc = std::fma(float(p[j]), w[j], acc);
+    d[x] = acc;
+  }
+}
+
+// One output row of the height pass over `n` input rows `base + j * ow`; the same per-element
+// order as width_row (vectorised across x, which does not change any element's operations).
+[[gnu::always_inline]] inline void height_row(const float* base, float* d, int64_t ow, int64_t n, const float* w) {
+  for (int64_t x = 0; x < ow; ++x) d[x] = base[x] * w[0];
+  for (int64_t j = 1; j < n; ++j) {
+    const float* s = base + j * ow;
+    const float wj = w[j];
+    for (int64_t x = 0; x < ow; ++x) d[x] = std::fma(s[x], wj, d[x]);
+  }
+}
+
+// The same rows compiled for FMA hardware, so std::fma is one instruction instead of a libm call
+// (~5x faster); chosen at run time, and bit-identical to the portable versions since an FMA is
+// exactly rounded either way.
+template <typename T>
+__attribute__((target("avx2,fma"))) void width_row_fma(const T* s, float* d, int64_t ow, const int64_t* first,
+                                                       const int64_t* count, const float* weights, int64_t taps) {
+  width_row(s, d, ow, first, count, weights, taps);
+}
+template <typename T>
+void width_row_portable(const T* s, float* d, int64_t ow, const int64_t* first, const int64_t* count,
+                        const float* weights, int64_t taps) {
+  width_row(s, d, ow, first, count, weights, taps);
+}
+__attribute__((target("avx2,fma"))) void height_row_fma(const float* base, float* d, int64_t ow, int64_t n, const float* w) {
+  height_row(base, d, ow, n, w);
+}
+void height_row_portable(const float* base, float* d, int64_t ow, int64_t n, const float* w) { height_row(base, d, ow, n, w); }
+
+std::atomic<bool> g_force_portable{false};
+
+bool cpu_has_fma() {
+  static const bool has = __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma");
+  return has && !g_force_portable.load(std::memory_order_relaxed);
+}
+
+}  // namespace
+
+void detail::force_portable_resize(bool portable) { g_force_portable.store(portable); }
+
 template <typename T>
 void AntialiasBilinearPlan::run(const T* src, float* dst, float* scratch, int64_t channels) const {
   const int64_t ih = in_.height, iw = in_.width, oh = out_.height, ow = out_.width;
   const bool do_h = iw != ow, do_v = ih != oh;
+  const bool fma = cpu_has_fma();
+  const auto width_fn = fma ? &width_row_fma<T> : &width_row_portable<T>;
+  const auto height_fn = fma ? &height_row_fma : &height_row_portable;
   // Width pass into scratch [C, ih, ow] (or straight into dst when there is no height pass).
   float* hout = do_v ? scratch : dst;
   if (do_h) {
 #pragma omp parallel for schedule(static) if (channels * ih * ow > 32768)
-    for (int64_t row = 0; row < channels * ih; ++row) {
-      const T* s = src + row * iw;
-      float* d = hout + row * ow;
-      for (int64_t x = 0; x < ow; ++x) {
-        const float* w = horizontal_.weights.data() + x * horizontal_.taps;
-        const T* p = s + horizontal_.first[size_t(x)];
-        const int64_t n = horizontal_.count[size_t(x)];
-        // aten: output = t0 * w0, then output += tj * wj in tap order, which its AVX2/AVX512
-        // builds (compiled with FMA and GCC's default contraction) evaluate as fused multiply-adds.
-        float acc = float(p[0]) * w[0];
-        for (int64_t j = 1; j < n; ++j) acc = std::fma(float(p[j]), w[j], acc);
-        d[x] = acc;
-      }
-    }
+    for (int64_t row = 0; row < channels * ih; ++row)
+      width_fn(src + row * iw, hout + row * ow, ow, horizontal_.first.data(), horizontal_.count.data(),
+               horizontal_.weights.data(), horizontal_.taps);
   } else {
     for (int64_t k = 0; k < channels * ih * iw; ++k) hout[k] = float(src[k]);
   }
@@ -112,16 +163,8 @@ void AntialiasBilinearPlan::run(const T* src, float* dst, float* scratch, int64_
 #pragma omp parallel for schedule(static) if (channels * oh * ow > 32768)
   for (int64_t row = 0; row < channels * oh; ++row) {
     const int64_t c = row / oh, y = row % oh;
-    const float* w = vertical_.weights.data() + y * vertical_.taps;
-    const float* base = hout + (c * ih + vertical_.first[size_t(y)]) * ow;
-    const int64_t n = vertical_.count[size_t(y)];
-    float* d = dst + row * ow;
-    for (int64_t x = 0; x < ow; ++x) d[x] = base[x] * w[0];
-    for (int64_t j = 1; j < n; ++j) {
-      const float* s = base + j * ow;
-      const float wj = w[j];
-      for (int64_t x = 0; x < ow; ++x) d[x] = std::fma(s[x], wj, d[x]);
-    }
+    height_fn(hout + (c * ih + vertical_.first[size_t(y)]) * ow, dst + row * ow, ow, vertical_.count[size_t(y)],
+              vertical_.weights.data() + y * vertical_.taps);
   }
 }
 

@@ -101,4 +101,10 @@ class ImagePreprocessor {
   std::vector<float> scratch_, resized_;
 };
 
+namespace detail {
+// Tests only: true makes the resize use its portable rows even on FMA hardware, so that a test can
+// check both dispatch targets give the same bits.
+void force_portable_resize(bool portable);
+}  // namespace detail
+
 }  // namespace vigt::data

@@ -3,6 +3,9 @@
 // stb_image's JPEG decode is from PIL's.
 #include <doctest/doctest.h>
 
+#include <omp.h>
+
+#include <chrono>
 #include <cmath>
 #include <fstream>
 #include <nlohmann/json.hpp>
@@ -210,4 +213,32 @@ TEST_CASE("data/preprocess/stb_vs_libjpeg_full_resolution") {
           << 100.0 * double(differ) / double(total) << " %), max " << max_diff << ", mean " << sum / double(total));
   CHECK(differ > 0);  // if this fails stb became PIL-exact: tighten real_frame_stb_within_one_level to 0
   CHECK(max_diff <= 16);
+}
+
+TEST_CASE("data/preprocess/thread_count_independent") {
+  // Each output value is one thread's sequential sum, so 1 and 2 threads must agree bit for bit
+  // (the 1600x900 image is far above the parallel threshold, so the team really splits).
+  const Frame frame = load_frame(vigt::test::shared_path("data/nuscenes-sample"));
+  const Tensor& image = frame.cameras[1].image;
+  const int before = omp_get_max_threads();
+  omp_set_num_threads(1);
+  const auto one = to_vector(ImagePreprocessor(192)(image));
+  omp_set_num_threads(2);
+  const auto two = to_vector(ImagePreprocessor(192)(image));
+  omp_set_num_threads(before);
+  CHECK(one.size() == size_t(3 * 192 * 341));
+  CHECK(one == two);
+}
+
+TEST_CASE("data/preprocess/fma_dispatch_bit_identical") {
+  // The AVX2+FMA rows and the portable rows (std::fma through libm) must round identically: an FMA
+  // is exactly rounded whichever way it is computed. Checked on a real camera, width and height passes.
+  const Frame frame = load_frame(vigt::test::shared_path("data/nuscenes-sample"));
+  const Tensor& image = frame.cameras[4].image;
+  detail::force_portable_resize(true);
+  const auto portable = to_vector(resize_bilinear_antialias(cast(image, DType::f32), {71, 133}));
+  detail::force_portable_resize(false);
+  const auto dispatched = to_vector(resize_bilinear_antialias(cast(image, DType::f32), {71, 133}));
+  CHECK(portable.size() == size_t(3 * 71 * 133));
+  CHECK(portable == dispatched);
 }
