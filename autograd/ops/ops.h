@@ -4,5 +4,7 @@
 #include "autograd/grad_mode.h"
 #include "autograd/ops/conv.h"
 #include "autograd/ops/elementwise.h"
+#include "autograd/ops/norm.h"
 #include "autograd/ops/reduce.h"
+#include "autograd/ops/softmax.h"
 #include "autograd/ops/view_ops.h"
