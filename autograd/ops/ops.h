@@ -7,6 +7,5 @@
 #include "autograd/ops/index_ops.h"
 #include "autograd/ops/norm.h"
 #include "autograd/ops/reduce.h"
-#include "autograd/ops/resize.h"
 #include "autograd/ops/softmax.h"
 #include "autograd/ops/view_ops.h"
