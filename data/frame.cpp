@@ -331,7 +331,10 @@ Frame load_frame(const fs::path& dir, const LoadOptions& options) {
       xyz.insert(xyz.end(), {float(ex), float(ey), float(ez)});
       origins.insert(origins.end(), {float(m[3]), float(m[7]), float(m[11])});
       intensity.push_back(v[5 * i + 3]);
-      ring.push_back(int32_t(v[5 * i + 4]));
+      const float r = v[5 * i + 4];
+      if (!(r >= 0.0f && r < 65536.0f))  // a ring index; also keeps the int conversion defined
+        throw DataError(name, "point " + std::to_string(i) + " has ring index " + std::to_string(r) + " outside [0, 65536)");
+      ring.push_back(int32_t(r));
     }
   }
   const int64_t kept = int64_t(intensity.size());

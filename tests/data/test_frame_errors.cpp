@@ -167,6 +167,9 @@ TEST_CASE("data/frame_errors/non_finite_points") {
   TempFrame t;
   t.points[5 * 3 + 3] = std::numeric_limits<float>::quiet_NaN();  // point 3, intensity
   CHECK(contains(load_error(t), "point 3 has a non-finite intensity"));
+  TempFrame r;
+  r.points[5 * 1 + 4] = -3.0f;  // point 1, ring
+  CHECK(contains(load_error(r), "point 1 has ring index"));
 }
 
 TEST_CASE("data/frame_errors/empty_sweep") {
