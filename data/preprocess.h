@@ -73,7 +73,8 @@ Tensor resize_bilinear_antialias(const Tensor& image, ImageSize out);
 
 // u8 [3, H, W] (any C, any strides) -> u8 [C, h, w] with shortest side S: the float path above,
 // then round half to even (the result of non-negative weights summing to 1 stays in [0, 255]; it
-// is clamped anyway). This reproduces the fixture's `images_u8`, not `images_u8_avx2`.
+// is clamped anyway). This reproduces the fixture's `images_u8` (bit for bit from a PIL-identical
+// decode, JpegDecoder::libjpeg_turbo; within 1 level from stb's decode), not `images_u8_avx2`.
 Tensor resize_shortest_side_u8(const Tensor& image, int64_t shortest_side);
 
 inline constexpr float kImagenetMean[3] = {0.485f, 0.456f, 0.406f};
