@@ -53,8 +53,9 @@ struct LoadOptions {
   bool drop_ego_box = true;
   EgoBox ego_box;
   bool load_images = true;  // false: calibration and LiDAR only (images stay undefined)
-  // stb by default; libjpeg_turbo decodes exactly as PIL does (data/image_io.h).
-  JpegDecoder jpeg_decoder = JpegDecoder::stb;
+  // libjpeg-turbo by default: it decodes exactly as PIL does, so the preprocessed images equal
+  // the official demo's bit for bit; stb stays selectable (within 1 level, data/image_io.h).
+  JpegDecoder jpeg_decoder = JpegDecoder::libjpeg_turbo;
 };
 
 struct FilterCounts {

@@ -14,6 +14,11 @@ struct CpuAllocator::Pool {
   std::mutex mutex;
   std::unordered_map<size_t, std::vector<void*>> free_blocks;  // size class -> cached blocks
   AllocatorStats stats;
+  // At exit the cached blocks go back to the system (so leak checkers see no lost memory).
+  ~Pool() {
+    for (auto& [cls, blocks] : free_blocks)
+      for (void* ptr : blocks) std::free(ptr);
+  }
 };
 
 CpuAllocator& CpuAllocator::instance() {
