@@ -98,17 +98,26 @@ void sgemm_direct(GemmArgs<float> g, int threads) {
   }
 }
 
+gemm_detail::PackedKernel<float> portable_kernel() {
+  gemm_detail::PackedKernel<float> pk;
+  pk.kernel = gemm_detail::sgemm_ukernel_portable;
+  pk.bs = sgemm_portable_block_sizes();
+  return pk;
+}
+
 void sgemm_simd(const GemmArgs<float>& g, int threads) {
   const Isa isa = active_isa();
-  switch (isa) {
-    case Isa::avx512:
-      return gemm_detail::gemm_packed(g, gemm_detail::sgemm_ukernel_avx512, sgemm_block_sizes(isa), threads);
-    case Isa::avx2:
-      return gemm_detail::gemm_packed(g, gemm_detail::sgemm_ukernel_avx2, sgemm_block_sizes(isa), threads);
-    case Isa::scalar:
-      return gemm_detail::gemm_packed(g, gemm_detail::sgemm_ukernel_portable, sgemm_portable_block_sizes(),
-                                      threads);
+  gemm_detail::PackedKernel<float> pk = portable_kernel();
+  if (isa == Isa::avx512) {
+    pk.kernel = gemm_detail::sgemm_ukernel_avx512;
+    pk.pack_a = gemm_detail::sgemm_pack_a_avx512;
+    pk.pack_b = gemm_detail::sgemm_pack_b_avx512;
+    pk.bs = sgemm_block_sizes(isa);
+  } else if (isa == Isa::avx2) {
+    pk.kernel = gemm_detail::sgemm_ukernel_avx2;
+    pk.bs = sgemm_block_sizes(isa);
   }
+  gemm_detail::gemm_packed(g, pk, threads);
 }
 
 void sgemm_run(const GemmArgs<float>& g, GemmVariant variant) {
@@ -117,9 +126,7 @@ void sgemm_run(const GemmArgs<float>& g, GemmVariant variant) {
   switch (variant) {
     case GemmVariant::naive: return gemm_detail::gemm_naive(g);
     case GemmVariant::blocked: return gemm_detail::gemm_blocked(g, sgemm_portable_block_sizes());
-    case GemmVariant::packed:
-      return gemm_detail::gemm_packed(g, gemm_detail::sgemm_ukernel_portable, sgemm_portable_block_sizes(),
-                                      gemm_threads(g.m, g.n, g.k));
+    case GemmVariant::packed: return gemm_detail::gemm_packed(g, portable_kernel(), gemm_threads(g.m, g.n, g.k));
     case GemmVariant::simd: return sgemm_simd(g, gemm_threads(g.m, g.n, g.k));
     case GemmVariant::best:
       if (use_direct(g)) return sgemm_direct(g, gemm_threads(g.m, g.n, g.k));
@@ -131,7 +138,10 @@ void sgemm_run(const GemmArgs<float>& g, GemmVariant variant) {
 void dgemm_run(const GemmArgs<double>& g) {
   if (g.m == 0 || g.n == 0) return;
   if (g.k == 0 || g.alpha == 0.0) return scale_c(g);
-  gemm_detail::gemm_packed(g, gemm_detail::dgemm_ukernel_portable, dgemm_block_sizes(), gemm_threads(g.m, g.n, g.k));
+  gemm_detail::PackedKernel<double> pk;
+  pk.kernel = gemm_detail::dgemm_ukernel_portable;
+  pk.bs = dgemm_block_sizes();
+  gemm_detail::gemm_packed(g, pk, gemm_threads(g.m, g.n, g.k));
 }
 
 // Batched outputs must not overlap, or products would race (and the result would depend on order).

@@ -32,8 +32,28 @@ template <typename T>
 using MicroKernel = void (*)(int64_t k, const T* a, const T* b, T alpha, T beta, T* c, int64_t ldc, int m_valid,
                              int n_valid);
 
+// Packs one micropanel. A: rows [r0, r0 + rv) of op(A) over k in [p0, p0 + kc) into dst[p*MR + i];
+// B: columns [r0, r0 + rv) of op(B) into dst[p*NR + j]. Lanes past rv are zero-filled.
+template <typename T>
+using PackPanel = void (*)(const GemmArgs<T>& g, int64_t r0, int64_t rv, int64_t p0, int64_t kc, T* dst);
+
+// What the packed driver needs from one ISA: the microkernel, its tile and cache blocks, and optional
+// packing routines (null: the portable ones for bs.mr / bs.nr).
+template <typename T>
+struct PackedKernel {
+  MicroKernel<T> kernel = nullptr;
+  GemmBlockSizes bs;
+  PackPanel<T> pack_a = nullptr;
+  PackPanel<T> pack_b = nullptr;
+};
+
 void sgemm_ukernel_avx512(int64_t k, const float* a, const float* b, float alpha, float beta, float* c,
                           int64_t ldc, int m_valid, int n_valid);  // 12 x 32
+// Floats a packing routine may write past the end of its panel (full-vector stores); buffers keep this
+// much slack after the last panel.
+inline constexpr int64_t kPackSlack = 16;
+void sgemm_pack_a_avx512(const GemmArgs<float>& g, int64_t r0, int64_t rv, int64_t p0, int64_t kc, float* dst);
+void sgemm_pack_b_avx512(const GemmArgs<float>& g, int64_t r0, int64_t rv, int64_t p0, int64_t kc, float* dst);
 void sgemm_ukernel_avx2(int64_t k, const float* a, const float* b, float alpha, float beta, float* c,
                         int64_t ldc, int m_valid, int n_valid);  // 6 x 16
 void sgemm_ukernel_portable(int64_t k, const float* a, const float* b, float alpha, float beta, float* c,
@@ -53,11 +73,11 @@ void gemm_naive(const GemmArgs<T>& g);
 template <typename T>
 void gemm_blocked(const GemmArgs<T>& g, const GemmBlockSizes& bs);
 
-// BLIS's five loops with packing around `kernel` (whose tile is bs.mr x bs.nr), on `threads`
+// BLIS's five loops with packing around pk.kernel (whose tile is pk.bs.mr x pk.bs.nr), on `threads`
 // OpenMP threads (1 = no parallel region). Splits over M (sharing the packed B panel) or over N,
 // never over K, so the result is bitwise independent of `threads`.
 template <typename T>
-void gemm_packed(const GemmArgs<T>& g, MicroKernel<T> kernel, const GemmBlockSizes& bs, int threads);
+void gemm_packed(const GemmArgs<T>& g, const PackedKernel<T>& pk, int threads);
 
 // Per-thread scratch reused across calls (grown, never shrunk): packing buffers and the transposed B
 // of the no-pack path. 64-byte aligned.

@@ -23,32 +23,40 @@ inline __mmask16 lane_mask(int valid) {  // the first `valid` of 16 lanes (valid
   return __mmask16((1u << valid) - 1u);
 }
 
-// C rows [0, rows) = alpha * acc + beta * C, masked to the valid columns. One code path for full and
-// edge tiles, so an element's rounding never depends on its position in the grid.
+// C rows [0, rows) = alpha * acc + beta * C, masked to the valid columns. Full-width vectors use plain
+// loads and stores (masked stores are slower on Zen); the arithmetic is the same for full and edge tiles,
+// so an element's rounding never depends on its position in the grid.
 template <int MR, int NV>
 inline void store_tile(__m512 (&acc)[MR][NV], float alpha, float beta, float* c, int64_t ldc, int rows,
                        __mmask16 m0, __mmask16 m1) {
-  const __m512 va = _mm512_set1_ps(alpha);
+  const __m512 va = _mm512_set1_ps(alpha), vb = _mm512_set1_ps(beta);
   const __mmask16 masks[2] = {m0, m1};
-  if (beta == 0.0f) {
+  const bool full = m0 == 0xFFFF && (NV == 1 || m1 == 0xFFFF);
+  if (full && beta == 0.0f) {
 #pragma GCC unroll 12
     for (int i = 0; i < MR; ++i) {
       if (i >= rows) break;
 #pragma GCC unroll 2
-      for (int v = 0; v < NV; ++v) _mm512_mask_storeu_ps(c + i * ldc + 16 * v, masks[v], _mm512_mul_ps(va, acc[i][v]));
+      for (int v = 0; v < NV; ++v) _mm512_storeu_ps(c + i * ldc + 16 * v, _mm512_mul_ps(va, acc[i][v]));
     }
-    return;
-  }
-  const __m512 vb = _mm512_set1_ps(beta);
+  } else if (full) {
 #pragma GCC unroll 12
-  for (int i = 0; i < MR; ++i) {
-    if (i >= rows) break;
+    for (int i = 0; i < MR; ++i) {
+      if (i >= rows) break;
 #pragma GCC unroll 2
-    for (int v = 0; v < NV; ++v) {
-      float* p = c + i * ldc + 16 * v;
-      const __m512 old = _mm512_maskz_loadu_ps(masks[v], p);
-      _mm512_mask_storeu_ps(p, masks[v], _mm512_fmadd_ps(vb, old, _mm512_mul_ps(va, acc[i][v])));
+      for (int v = 0; v < NV; ++v) {
+        float* p = c + i * ldc + 16 * v;
+        _mm512_storeu_ps(p, _mm512_fmadd_ps(vb, _mm512_loadu_ps(p), _mm512_mul_ps(va, acc[i][v])));
+      }
     }
+  } else {
+    for (int i = 0; i < rows; ++i)
+      for (int v = 0; v < NV; ++v) {
+        float* p = c + i * ldc + 16 * v;
+        const __m512 scaled = _mm512_mul_ps(va, acc[i][v]);
+        const __m512 out = beta == 0.0f ? scaled : _mm512_fmadd_ps(vb, _mm512_maskz_loadu_ps(masks[v], p), scaled);
+        _mm512_mask_storeu_ps(p, masks[v], out);
+      }
   }
 }
 
@@ -78,6 +86,98 @@ void sgemm_ukernel_avx512(int64_t k, const float* a, const float* b, float alpha
     b += kNR;
   }
   store_tile<kMR, 2>(acc, alpha, beta, c, ldc, m_valid, lane_mask(n_valid), lane_mask(n_valid - 16));
+}
+
+// ---------------------------------------------------------------------------------------------
+// Packing. The transposing cases (A stored m x k, B stored n x k) read 16 source rows x 16 k as 16
+// vectors and transpose them in registers (3 shuffle stages, 64 shuffles per 256 floats) instead of
+// gathering one float at a time; the contiguous cases are masked vector copies.
+namespace {
+
+// r[j] becomes column j of the 16 x 16 block whose row i was r[i].
+inline void transpose16(__m512 (&r)[16]) {
+  __m512 t[16];
+#pragma GCC unroll 8
+  for (int i = 0; i < 8; ++i) {
+    t[2 * i] = _mm512_unpacklo_ps(r[2 * i], r[2 * i + 1]);
+    t[2 * i + 1] = _mm512_unpackhi_ps(r[2 * i], r[2 * i + 1]);
+  }
+  // u[4g + c], 128-bit lane L = rows 4g..4g+3 of column 4L + c.
+  __m512 u[16];
+#pragma GCC unroll 4
+  for (int g = 0; g < 4; ++g) {
+    u[4 * g + 0] = _mm512_shuffle_ps(t[4 * g], t[4 * g + 2], 0x44);
+    u[4 * g + 1] = _mm512_shuffle_ps(t[4 * g], t[4 * g + 2], 0xEE);
+    u[4 * g + 2] = _mm512_shuffle_ps(t[4 * g + 1], t[4 * g + 3], 0x44);
+    u[4 * g + 3] = _mm512_shuffle_ps(t[4 * g + 1], t[4 * g + 3], 0xEE);
+  }
+  // 4 x 4 transpose of 128-bit lanes for each c.
+#pragma GCC unroll 4
+  for (int c = 0; c < 4; ++c) {
+    const __m512 v0 = _mm512_shuffle_f32x4(u[c], u[4 + c], 0x44);
+    const __m512 v1 = _mm512_shuffle_f32x4(u[c], u[4 + c], 0xEE);
+    const __m512 v2 = _mm512_shuffle_f32x4(u[8 + c], u[12 + c], 0x44);
+    const __m512 v3 = _mm512_shuffle_f32x4(u[8 + c], u[12 + c], 0xEE);
+    r[c] = _mm512_shuffle_f32x4(v0, v2, 0x88);
+    r[4 + c] = _mm512_shuffle_f32x4(v0, v2, 0xDD);
+    r[8 + c] = _mm512_shuffle_f32x4(v1, v3, 0x88);
+    r[12 + c] = _mm512_shuffle_f32x4(v1, v3, 0xDD);
+  }
+}
+
+// dst[p*stride + i] = src[i*ld + p] for i < rows (<= 16), p < kc, with lanes rows..15 zero. Every store
+// is a full 16-lane vector (masked stores are slow on Zen): with stride 12 (an A micropanel) each store
+// spills 4 lanes into the next k's slot, which the next store overwrites, so the last one writes 4 floats
+// past the panel - into the next panel, packed later, or into the buffer's slack (kPackSlack).
+void pack_transposed(const float* src, int64_t ld, int rows, int64_t kc, float* dst, int64_t stride) {
+  for (int64_t p0 = 0; p0 < kc; p0 += 16) {
+    const int kv = int(std::min<int64_t>(16, kc - p0));
+    const __mmask16 lm = lane_mask(kv);
+    __m512 r[16];
+#pragma GCC unroll 16
+    for (int i = 0; i < 16; ++i) r[i] = i < rows ? _mm512_maskz_loadu_ps(lm, src + i * ld + p0) : _mm512_setzero_ps();
+    transpose16(r);
+    if (kv == 16) {
+#pragma GCC unroll 16
+      for (int j = 0; j < 16; ++j) _mm512_storeu_ps(dst + (p0 + j) * stride, r[j]);
+    } else {
+      for (int j = 0; j < kv; ++j) _mm512_storeu_ps(dst + (p0 + j) * stride, r[j]);
+    }
+  }
+}
+
+}  // namespace
+
+// A micropanel (12 rows) for the 12 x 32 kernel; arguments as PackPanel in gemm_internal.h. Writes up to
+// 4 floats past the panel (see pack_transposed).
+void sgemm_pack_a_avx512(const GemmArgs<float>& g, int64_t i0, int64_t mv, int64_t p0, int64_t kc, float* dst) {
+  if (g.cs_a == 1) {  // A stored m x k: transpose 12 rows x 16 k at a time
+    pack_transposed(g.a + i0 * g.rs_a + p0, g.rs_a, int(mv), kc, dst, kMR);
+    return;
+  }
+  // A stored k x m (rs_a == 1): each k gives 12 consecutive floats. (Strides come from gemm.h's
+  // transposes, so one of rs_a, cs_a is always 1.)
+  const __mmask16 lm = lane_mask(int(mv));
+  const float* src = g.a + i0 * g.rs_a + p0 * g.cs_a;
+  for (int64_t p = 0; p < kc; ++p) _mm512_storeu_ps(dst + p * kMR, _mm512_maskz_loadu_ps(lm, src + p * g.cs_a));
+}
+
+// B micropanel (32 columns); arguments as PackPanel in gemm_internal.h.
+void sgemm_pack_b_avx512(const GemmArgs<float>& g, int64_t j0, int64_t nv, int64_t p0, int64_t kc, float* dst) {
+  if (g.cs_b == 1) {  // B stored k x n: each k gives 32 consecutive floats
+    const __mmask16 m0 = lane_mask(int(nv)), m1 = lane_mask(int(nv) - 16);
+    const float* src = g.b + p0 * g.rs_b + j0;
+    for (int64_t p = 0; p < kc; ++p) {
+      _mm512_store_ps(dst + p * kNR, _mm512_maskz_loadu_ps(m0, src + p * g.rs_b));
+      _mm512_store_ps(dst + p * kNR + 16, _mm512_maskz_loadu_ps(m1, src + p * g.rs_b + 16));
+    }
+    return;
+  }
+  // B stored n x k (rs_b == 1): two 16-column halves, each a transpose of 16 stored rows. The first
+  // half's spill-free stores (stride 32 >= 16) need no slack.
+  const float* src = g.b + p0 * g.rs_b + j0 * g.cs_b;
+  pack_transposed(src, g.cs_b, int(std::min<int64_t>(16, nv)), kc, dst, kNR);
+  pack_transposed(src + 16 * g.cs_b, g.cs_b, int(std::max<int64_t>(0, nv - 16)), kc, dst + 16, kNR);
 }
 
 // ---------------------------------------------------------------------------------------------

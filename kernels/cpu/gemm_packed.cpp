@@ -95,7 +95,7 @@ void pack_a_panel(const GemmArgs<T>& g, int64_t i0, int64_t mv, int64_t p0, int6
 }
 
 template <typename T, int NR>
-void pack_b_panel(const GemmArgs<T>& g, int64_t p0, int64_t kc, int64_t j0, int64_t nv, T* dst) {
+void pack_b_panel(const GemmArgs<T>& g, int64_t j0, int64_t nv, int64_t p0, int64_t kc, T* dst) {
   const T* src = g.b + p0 * g.rs_b + j0 * g.cs_b;
   if (g.cs_b == 1) {  // op(B) rows contiguous (B stored k x n, Trans::no): copy NR values per p
     if (nv == NR) {
@@ -125,12 +125,7 @@ void pack_b_panel(const GemmArgs<T>& g, int64_t p0, int64_t kc, int64_t j0, int6
 }
 
 template <typename T>
-using PackA = void (*)(const GemmArgs<T>&, int64_t, int64_t, int64_t, int64_t, T*);
-template <typename T>
-using PackB = void (*)(const GemmArgs<T>&, int64_t, int64_t, int64_t, int64_t, T*);
-
-template <typename T>
-PackA<T> pack_a_for(int mr) {
+PackPanel<T> pack_a_for(int mr) {
   switch (mr) {
     case 4: return pack_a_panel<T, 4>;
     case 6: return pack_a_panel<T, 6>;
@@ -139,7 +134,7 @@ PackA<T> pack_a_for(int mr) {
   throw std::invalid_argument("kernels/cpu/gemm_packed.cpp: no A packing for MR=" + std::to_string(mr));
 }
 template <typename T>
-PackB<T> pack_b_for(int nr) {
+PackPanel<T> pack_b_for(int nr) {
   switch (nr) {
     case 4: return pack_b_panel<T, 4>;
     case 8: return pack_b_panel<T, 8>;
@@ -159,10 +154,12 @@ inline void chunk(int64_t units, int part, int parts, int64_t& begin, int64_t& e
 // run this together with the same n range and share b_buf: each packs a slice of the B panel, then
 // all wait at a barrier. group == 1 means a private B panel and no barriers.
 template <typename T>
-void five_loops(const GemmArgs<T>& g, MicroKernel<T> kernel, const GemmBlockSizes& bs, int64_t m0, int64_t m1,
-                int64_t n0, int64_t n1, T* a_buf, T* b_buf, int rank, int group) {
-  const PackA<T> pack_a = pack_a_for<T>(bs.mr);
-  const PackB<T> pack_b = pack_b_for<T>(bs.nr);
+void five_loops(const GemmArgs<T>& g, const PackedKernel<T>& pk, int64_t m0, int64_t m1, int64_t n0, int64_t n1,
+                T* a_buf, T* b_buf, int rank, int group) {
+  const GemmBlockSizes& bs = pk.bs;
+  const MicroKernel<T> kernel = pk.kernel;
+  const PackPanel<T> pack_a = pk.pack_a ? pk.pack_a : pack_a_for<T>(bs.mr);
+  const PackPanel<T> pack_b = pk.pack_b ? pk.pack_b : pack_b_for<T>(bs.nr);
   const int64_t mr = bs.mr, nr = bs.nr;
   for (int64_t jc = n0; jc < n1; jc += bs.nc) {
     const int64_t nc = std::min(bs.nc, n1 - jc);
@@ -172,7 +169,7 @@ void five_loops(const GemmArgs<T>& g, MicroKernel<T> kernel, const GemmBlockSize
       int64_t pb, pe;
       chunk(n_panels, rank, group, pb, pe);
       for (int64_t jp = pb; jp < pe; ++jp)
-        pack_b(g, pc, kc, jc + jp * nr, std::min(nr, nc - jp * nr), b_buf + jp * nr * kc);
+        pack_b(g, jc + jp * nr, std::min(nr, nc - jp * nr), pc, kc, b_buf + jp * nr * kc);
       if (group > 1) {
 #pragma omp barrier
       }
@@ -199,23 +196,24 @@ void five_loops(const GemmArgs<T>& g, MicroKernel<T> kernel, const GemmBlockSize
 }  // namespace
 
 template <typename T>
-void gemm_packed(const GemmArgs<T>& g, MicroKernel<T> kernel, const GemmBlockSizes& bs, int threads) {
+void gemm_packed(const GemmArgs<T>& g, const PackedKernel<T>& pk, int threads) {
+  const GemmBlockSizes& bs = pk.bs;
   const int64_t mr = bs.mr, nr = bs.nr;
   const int64_t kc_max = std::min<int64_t>(bs.kc, g.k);
-  const size_t a_bytes = sizeof(T) * size_t((std::min(bs.mc, g.m) + mr - 1) / mr * mr * kc_max);
+  const size_t a_bytes = sizeof(T) * size_t((std::min(bs.mc, g.m) + mr - 1) / mr * mr * kc_max + kPackSlack);
   const int64_t m_tiles = (g.m + mr - 1) / mr, n_tiles = (g.n + nr - 1) / nr;
   if (threads <= 1 || (m_tiles < 2 && n_tiles < 2)) {
-    const size_t b_bytes = sizeof(T) * size_t((std::min(bs.nc, g.n) + nr - 1) / nr * nr * kc_max);
+    const size_t b_bytes = sizeof(T) * size_t((std::min(bs.nc, g.n) + nr - 1) / nr * nr * kc_max + kPackSlack);
     T* a_buf = static_cast<T*>(thread_scratch(Scratch::a_panel, a_bytes));
     T* b_buf = static_cast<T*>(thread_scratch(Scratch::b_panel, b_bytes));
-    five_loops(g, kernel, bs, 0, g.m, 0, g.n, a_buf, b_buf, 0, 1);
+    five_loops(g, pk, 0, g.m, 0, g.n, a_buf, b_buf, 0, 1);
     return;
   }
   // Split over M when there are enough row tiles (each thread keeps its own A block in its own L2 and
   // all share one packed B panel, as BLIS does for the IC loop); otherwise over N with private panels.
   const bool split_m = m_tiles >= 2 * int64_t(threads) || m_tiles >= n_tiles;
   if (split_m) {
-    const size_t b_bytes = sizeof(T) * size_t((std::min(bs.nc, g.n) + nr - 1) / nr * nr * kc_max);
+    const size_t b_bytes = sizeof(T) * size_t((std::min(bs.nc, g.n) + nr - 1) / nr * nr * kc_max + kPackSlack);
     T* b_shared = static_cast<T*>(thread_scratch(Scratch::b_panel, b_bytes));
 #pragma omp parallel num_threads(threads)
     {
@@ -223,7 +221,7 @@ void gemm_packed(const GemmArgs<T>& g, MicroKernel<T> kernel, const GemmBlockSiz
       int64_t tb, te;
       chunk(m_tiles, rank, team, tb, te);
       T* a_buf = static_cast<T*>(thread_scratch(Scratch::a_panel, a_bytes));
-      five_loops(g, kernel, bs, std::min(g.m, tb * mr), std::min(g.m, te * mr), 0, g.n, a_buf, b_shared, rank, team);
+      five_loops(g, pk, std::min(g.m, tb * mr), std::min(g.m, te * mr), 0, g.n, a_buf, b_shared, rank, team);
     }
   } else {
 #pragma omp parallel num_threads(threads)
@@ -232,16 +230,16 @@ void gemm_packed(const GemmArgs<T>& g, MicroKernel<T> kernel, const GemmBlockSiz
       int64_t tb, te;
       chunk(n_tiles, rank, team, tb, te);
       const int64_t n0 = std::min(g.n, tb * nr), n1 = std::min(g.n, te * nr);
-      const size_t b_bytes = sizeof(T) * size_t((std::min(bs.nc, n1 - n0) + nr - 1) / nr * nr * kc_max);
+      const size_t b_bytes = sizeof(T) * size_t((std::min(bs.nc, n1 - n0) + nr - 1) / nr * nr * kc_max + kPackSlack);
       T* a_buf = static_cast<T*>(thread_scratch(Scratch::a_panel, a_bytes));
       T* b_buf = static_cast<T*>(thread_scratch(Scratch::b_panel, b_bytes));
-      if (n1 > n0) five_loops(g, kernel, bs, 0, g.m, n0, n1, a_buf, b_buf, 0, 1);
+      if (n1 > n0) five_loops(g, pk, 0, g.m, n0, n1, a_buf, b_buf, 0, 1);
     }
   }
 }
 
-template void gemm_packed<float>(const GemmArgs<float>&, MicroKernel<float>, const GemmBlockSizes&, int);
-template void gemm_packed<double>(const GemmArgs<double>&, MicroKernel<double>, const GemmBlockSizes&, int);
+template void gemm_packed<float>(const GemmArgs<float>&, const PackedKernel<float>&, int);
+template void gemm_packed<double>(const GemmArgs<double>&, const PackedKernel<double>&, int);
 
 // ---------------------------------------------------------------------------------------------
 // Portable microkernels (this file is built for baseline x86-64, i.e. SSE2, without FMA, so the
