@@ -1,0 +1,227 @@
+// matmul and linear: shape logic and the mapping of strided views onto the row-major GEMM.
+//
+// A GEMM operand is a row-major matrix with a leading dim: element (i, j) of an r x c matrix sits at
+// i * ld + j (Trans::no) or, for a matrix stored transposed, at j * ld + i (Trans::yes). A view with
+// strides (rs, cs) is the first kind when cs == 1 and the second when rs == 1, so transposed views
+// (k^T in attention, w^T in linear) and slices of packed buffers cost no copy. Batch dims are merged
+// where their strides allow (make_strided_plan) and the innermost run becomes one *_batched call.
+#include "autograd/ops/linalg.h"
+
+#include <array>
+
+#include "autograd/engine.h"
+#include "autograd/ops/dispatch.h"
+#include "autograd/ops/reduce.h"
+#include "autograd/ops/view_ops.h"
+#include "autograd/saved_tensor.h"
+#include "kernels/cpu/gemm.h"
+#include "tensor/strided_loop.h"
+#include "tensor/view.h"
+
+namespace vigt {
+
+using autograd::Node;
+using autograd::SavedTensor;
+using cpu::Trans;
+
+namespace {
+
+struct MatLayout {
+  bool ok = false;
+  Trans trans = Trans::no;
+  int64_t ld = 0;
+};
+
+// How an r x c view with strides (rs, cs) reads as a GEMM operand, if it does.
+MatLayout layout_of(int64_t r, int64_t c, int64_t rs, int64_t cs) {
+  if (cs == 1 || c == 1) {
+    const int64_t ld = r == 1 ? std::max<int64_t>(c, 1) : rs;
+    if (ld >= std::max<int64_t>(c, 1)) return {true, Trans::no, ld};
+  }
+  if (rs == 1 || r == 1) {
+    const int64_t ld = c == 1 ? std::max<int64_t>(r, 1) : cs;
+    if (ld >= std::max<int64_t>(r, 1)) return {true, Trans::yes, ld};
+  }
+  return {};
+}
+
+MatLayout layout_of(const Tensor& t) {
+  const int64_t n = t.dim();
+  return layout_of(t.shape()[n - 2], t.shape()[n - 1], t.strides()[n - 2], t.strides()[n - 1]);
+}
+
+// c [batch..., m, n] (contiguous) = a [batch..., m, k] @ b [batch..., k, n] + beta * c.
+// a and b: any strides over the same batch shape (stride 0 for broadcast batch dims is fine).
+template <typename T>
+void bmm_typed(Tensor a, Tensor b, const Tensor& c, T beta) {
+  const int64_t nd = a.dim();
+  const int64_t m = a.shape()[nd - 2], k = a.shape()[nd - 1], n = b.shape()[nd - 1];
+  MatLayout la = layout_of(a), lb = layout_of(b);
+  if (!la.ok) { a = contiguous_copy(a); la = layout_of(a); }  // e.g. both matrix strides > 1, or a stride 0
+  if (!lb.ok) { b = contiguous_copy(b); lb = layout_of(b); }
+  const Shape batch(a.shape().begin(), a.shape().end() - 2);
+  const Shape sa(a.strides().begin(), a.strides().end() - 2), sb(b.strides().begin(), b.strides().end() - 2),
+      sc(c.strides().begin(), c.strides().end() - 2);
+  const StridedPlan<3> plan = make_strided_plan<3>(batch, {&sa, &sb, &sc});
+  const int64_t pd = int64_t(plan.shape.size());
+  const int64_t inner = plan.shape[pd - 1];
+  const int64_t outer = shape_numel(batch) / std::max<int64_t>(inner, 1);
+  const T* ap = a.data<T>();
+  const T* bp = b.data<T>();
+  T* cp = c.data<T>();
+  std::array<int64_t, 16> idx{};
+  if (pd - 1 > int64_t(idx.size())) throw std::invalid_argument("matmul: too many batch dims " + shape_str(batch));
+  for (int64_t o = 0; o < outer; ++o) {
+    std::array<int64_t, 3> off{};
+    for (int64_t d = 0; d < pd - 1; ++d)
+      for (int q = 0; q < 3; ++q) off[q] += idx[d] * plan.strides[q][d];
+    if constexpr (std::is_same_v<T, float>)
+      cpu::sgemm_batched(la.trans, lb.trans, m, n, k, 1.0f, ap + off[0], la.ld, plan.strides[0][pd - 1], bp + off[1], lb.ld,
+                         plan.strides[1][pd - 1], beta, cp + off[2], std::max<int64_t>(n, 1), plan.strides[2][pd - 1], inner);
+    else
+      cpu::dgemm_batched(la.trans, lb.trans, m, n, k, 1.0, ap + off[0], la.ld, plan.strides[0][pd - 1], bp + off[1], lb.ld,
+                         plan.strides[1][pd - 1], beta, cp + off[2], std::max<int64_t>(n, 1), plan.strides[2][pd - 1], inner);
+    for (int64_t d = pd - 2; d >= 0; --d) {
+      if (++idx[d] < plan.shape[d]) break;
+      idx[d] = 0;
+    }
+  }
+}
+
+void bmm_into(const Tensor& a, const Tensor& b, const Tensor& c, double beta) {
+  if (shape_numel(c.shape()) == 0) return;
+  VIGT_DISPATCH_FLOATING(a.dtype(), "matmul", [&] { bmm_typed<scalar_t>(a, b, c, scalar_t(beta)); });
+}
+
+// A [rows, cols] view of t's leading dims merged, without a copy when the strides allow.
+Tensor as_2d(const Tensor& t, int64_t cols) {
+  const Shape s{cols == 0 ? 0 : t.numel() / cols, cols};
+  if (view::view_strides(t, s)) return view::reshape_view(t, s);
+  return view::reshape_view(contiguous_copy(t), s);
+}
+
+void check_matmul_inputs(const char* op, const Tensor& a, const Tensor& b) {
+  ops_detail::common_device(op, {&a, &b});
+  ops_detail::same_dtype(op, a, b);
+  ops_detail::floating(op, a);
+}
+
+struct MatmulBackward final : Node {
+  SavedTensor a, b;
+  bool a_needs, b_needs;
+  MatmulBackward(const Tensor& a, const Tensor& b) : a(a), b(b), a_needs(a.requires_grad()), b_needs(b.requires_grad()) {}
+  std::string name() const override { return "matmul_backward"; }
+  void release_saved() override { a.reset(); b.reset(); }
+  std::vector<Tensor> apply(std::vector<Tensor> g) override {
+    const Tensor& av = a.unpack(name());
+    const Tensor& bv = b.unpack(name());
+    // The product as it was computed: 1-D operands promoted, output [batch..., m, n].
+    const Tensor a2 = av.dim() == 1 ? view::unsqueeze(av, 0) : av;
+    const Tensor b2 = bv.dim() == 1 ? view::unsqueeze(bv, 1) : bv;
+    const Shape batch = view::broadcast_shapes(Shape(a2.shape().begin(), a2.shape().end() - 2), Shape(b2.shape().begin(), b2.shape().end() - 2), "matmul");
+    const int64_t m = a2.shape()[a2.dim() - 2], k = a2.shape()[a2.dim() - 1], n = b2.shape()[b2.dim() - 1];
+    Shape out_shape = batch;
+    out_shape.push_back(m);
+    out_shape.push_back(n);
+    const Tensor g2 = reshape(g[0], out_shape);
+    Tensor ga, gb;
+    if (a_needs) ga = reshape(sum_to(matmul(g2, transpose(b2, -1, -2)), a2.shape()), av.shape());
+    if (b_needs) {
+      if (b2.dim() == 2 && !batch.empty())  // b shared by every batch entry: sum_i a_i^T g_i = A^T G, one GEMM with K = batch * m
+        gb = matmul(transpose(as_2d(a2, k), 0, 1), as_2d(g2, n));
+      else
+        gb = sum_to(matmul(transpose(a2, -1, -2), g2), b2.shape());
+      gb = reshape(gb, bv.shape());
+    }
+    return {ga, gb};
+  }
+};
+
+struct LinearBackward final : Node {
+  SavedTensor x, w;
+  bool x_needs, w_needs, b_needs;
+  LinearBackward(const Tensor& x, const Tensor& w, const Tensor& b)
+      : x(x), w(w), x_needs(x.requires_grad()), w_needs(w.requires_grad()), b_needs(b.defined() && b.requires_grad()) {}
+  std::string name() const override { return "linear_backward"; }
+  void release_saved() override { x.reset(); w.reset(); }
+  std::vector<Tensor> apply(std::vector<Tensor> g) override {
+    const Tensor& xv = x.unpack(name());
+    const Tensor& wv = w.unpack(name());
+    const int64_t in = wv.shape()[1], out = wv.shape()[0];
+    const Tensor g2 = as_2d(g[0], out);  // [M, out]
+    Tensor gx, gw, gb;
+    if (x_needs) {
+      gx = empty(xv.shape(), xv.dtype(), xv.device());
+      bmm_into(g2, wv, view::reshape_view(gx, {g2.shape()[0], in}), 0.0);  // [M, out] @ [out, in]
+    }
+    if (w_needs) {
+      gw = empty(wv.shape(), wv.dtype(), wv.device());
+      bmm_into(view::transpose(g2, 0, 1), as_2d(xv, in), gw, 0.0);  // [out, M] @ [M, in]
+    }
+    if (b_needs) gb = sum(g2, {0});
+    return {gx, gw, gb};
+  }
+};
+
+}  // namespace
+
+Tensor matmul(const Tensor& a, const Tensor& b) {
+  check_matmul_inputs("matmul", a, b);
+  if (a.dim() == 0 || b.dim() == 0)
+    throw std::invalid_argument("matmul: both operands need at least one dim, got " + shape_str(a.shape()) + " and " + shape_str(b.shape()));
+  const Tensor a2 = a.dim() == 1 ? view::unsqueeze(a, 0) : a;  // [k] -> [1, k]
+  const Tensor b2 = b.dim() == 1 ? view::unsqueeze(b, 1) : b;  // [k] -> [k, 1]
+  const int64_t m = a2.shape()[a2.dim() - 2], k = a2.shape()[a2.dim() - 1];
+  const int64_t kb = b2.shape()[b2.dim() - 2], n = b2.shape()[b2.dim() - 1];
+  if (k != kb)
+    throw std::invalid_argument("matmul: inner dims differ: " + shape_str(a.shape()) + " x " + shape_str(b.shape()) + " (" + std::to_string(k) +
+                                " vs " + std::to_string(kb) + ")");
+  const Shape batch = view::broadcast_shapes(Shape(a2.shape().begin(), a2.shape().end() - 2), Shape(b2.shape().begin(), b2.shape().end() - 2), "matmul");
+  Shape full = batch;
+  full.push_back(m);
+  full.push_back(n);
+  Tensor out_full = empty(full, a.dtype(), a.device());
+  if (b2.dim() == 2 && a2.dim() > 2 && view::view_strides(a2, {a2.numel() / std::max<int64_t>(k, 1), k})) {
+    // b shared across a's batch: fold the batch into M, one GEMM instead of a batch of thin ones.
+    bmm_into(view::reshape_view(a2, {a2.numel() / std::max<int64_t>(k, 1), k}), b2, view::reshape_view(out_full, {shape_numel(full) / std::max<int64_t>(n, 1), n}), 0.0);
+  } else {
+    Shape fa = batch, fb = batch;
+    fa.push_back(m);
+    fa.push_back(k);
+    fb.push_back(k);
+    fb.push_back(n);
+    bmm_into(view::expand(a2, fa), view::expand(b2, fb), out_full, 0.0);
+  }
+  Shape out_shape = batch;
+  if (a.dim() > 1) out_shape.push_back(m);
+  if (b.dim() > 1) out_shape.push_back(n);
+  Tensor out = view::reshape_view(out_full, out_shape);
+  if (autograd::needs_grad({a, b})) autograd::record(std::make_shared<MatmulBackward>(a, b), {a, b}, {out});
+  return out;
+}
+
+Tensor linear(const Tensor& x, const Tensor& w, const Tensor& b) {
+  check_matmul_inputs("linear", x, w);
+  if (w.dim() != 2) throw std::invalid_argument("linear: weight must be [out, in], got " + shape_str(w.shape()));
+  if (x.dim() < 1 || x.shape().back() != w.shape()[1])
+    throw std::invalid_argument("linear: x " + shape_str(x.shape()) + " does not end in in_features = " + std::to_string(w.shape()[1]) + " of weight " + shape_str(w.shape()));
+  const int64_t in = w.shape()[1], out = w.shape()[0];
+  if (b.defined()) {
+    ops_detail::common_device("linear", {&x, &b});
+    ops_detail::same_dtype("linear", x, b);
+    if (b.dim() != 1 || b.shape()[0] != out)
+      throw std::invalid_argument("linear: bias " + shape_str(b.shape()) + " must be [" + std::to_string(out) + "] for weight " + shape_str(w.shape()));
+  }
+  const Tensor x2 = as_2d(x, in);  // [M, in]
+  Shape out_shape = x.shape();
+  out_shape.back() = out;
+  Tensor y = empty(out_shape, x.dtype(), x.device());
+  const Tensor y2 = view::reshape_view(y, {x2.shape()[0], out});
+  // Bias first, then C = x w^T + C: one pass over y fewer than adding it afterwards.
+  if (b.defined()) copy_into(y2, view::expand(b, y2.shape()));
+  bmm_into(x2, view::transpose(w, 0, 1), y2, b.defined() ? 1.0 : 0.0);
+  if (autograd::needs_grad({x, w, b})) autograd::record(std::make_shared<LinearBackward>(x, w, b), {x, w, b}, {y});
+  return y;
+}
+
+}  // namespace vigt
