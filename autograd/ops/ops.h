@@ -6,6 +6,7 @@
 #include "autograd/ops/elementwise.h"
 #include "autograd/ops/index_ops.h"
 #include "autograd/ops/linalg.h"
+#include "autograd/ops/loss.h"
 #include "autograd/ops/norm.h"
 #include "autograd/ops/reduce.h"
 #include "autograd/ops/resize.h"
