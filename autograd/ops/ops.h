@@ -2,6 +2,7 @@
 // Every differentiable op, in one include.
 #include "autograd/engine.h"
 #include "autograd/grad_mode.h"
+#include "autograd/ops/attention.h"
 #include "autograd/ops/conv.h"
 #include "autograd/ops/elementwise.h"
 #include "autograd/ops/index_ops.h"

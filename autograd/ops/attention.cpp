@@ -1,0 +1,65 @@
+#include "autograd/ops/attention.h"
+
+#include <cmath>
+#include <limits>
+
+#include "autograd/ops/dispatch.h"
+#include "autograd/ops/elementwise.h"
+#include "autograd/ops/linalg.h"
+#include "autograd/ops/softmax.h"
+#include "autograd/ops/view_ops.h"
+
+namespace vigt {
+
+namespace {
+
+void check_inputs(const Tensor& q, const Tensor& k, const Tensor& v, const Tensor& mask) {
+  ops_detail::common_device("attention", {&q, &k, &v, &mask});
+  ops_detail::floating("attention", q);
+  ops_detail::same_dtype("attention", q, k);
+  ops_detail::same_dtype("attention", q, v);
+  auto shapes = [&] { return "q " + shape_str(q.shape()) + ", k " + shape_str(k.shape()) + ", v " + shape_str(v.shape()); };
+  if (q.dim() != 4 || k.dim() != 4 || v.dim() != 4) throw std::invalid_argument("attention: q, k, v must be [B, H, L, D]; got " + shapes());
+  if (k.shape()[0] != q.shape()[0] || v.shape()[0] != q.shape()[0] || k.shape()[1] != q.shape()[1] || v.shape()[1] != q.shape()[1])
+    throw std::invalid_argument("attention: batch and head dims differ: " + shapes());
+  if (k.shape()[3] != q.shape()[3]) throw std::invalid_argument("attention: q and k head dims differ: " + shapes());
+  if (v.shape()[2] != k.shape()[2]) throw std::invalid_argument("attention: k and v key lengths differ: " + shapes());
+  if (mask.defined()) {
+    if (mask.dtype() != DType::u8) throw std::invalid_argument(std::string("attention: key_padding_mask must be u8, got ") + dtype_name(mask.dtype()));
+    if (mask.shape() != Shape{q.shape()[0], k.shape()[2]})
+      throw std::invalid_argument("attention: key_padding_mask " + shape_str(mask.shape()) + " must be [B, Lk] = [" + std::to_string(q.shape()[0]) + ", " +
+                                  std::to_string(k.shape()[2]) + "]");
+  }
+}
+
+}  // namespace
+
+Tensor attention(const Tensor& q, const Tensor& k, const Tensor& v, const Tensor& key_padding_mask, std::optional<double> scale) {
+  check_inputs(q, k, v, key_padding_mask);
+  const int64_t batch = q.shape()[0], lk = k.shape()[2], d = q.shape()[3];
+  const double s = scale ? *scale : 1.0 / std::sqrt(double(std::max<int64_t>(d, 1)));
+  Tensor scores = mul(matmul(q, transpose(k, -1, -2)), s);  // [B, H, Lq, Lk]; k^T is a view, read with Trans::yes
+  if (!key_padding_mask.defined()) return matmul(softmax(scores, -1), v);
+
+  // Masks are constants: built directly, [B, 1, 1, Lk] and [B, 1, 1, 1], broadcast by where().
+  Tensor pad = zeros({batch, 1, 1, lk}, DType::u8);
+  Tensor dead = zeros({batch, 1, 1, 1}, DType::u8);
+  const uint8_t* mp = key_padding_mask.data<uint8_t>();
+  uint8_t* pp = pad.data<uint8_t>();
+  uint8_t* dp = dead.data<uint8_t>();
+  bool any_dead = false;
+  for (int64_t b = 0; b < batch; ++b) {
+    bool all = true;
+    for (int64_t j = 0; j < lk; ++j) all = all && mp[b * key_padding_mask.strides()[0] + j * key_padding_mask.strides()[1]] != 0;
+    dp[b] = all ? 1 : 0;
+    any_dead = any_dead || all;
+    // A fully padded row keeps its (finite) scores: the softmax stays NaN-free, the weights are zeroed below.
+    for (int64_t j = 0; j < lk; ++j) pp[b * lk + j] = !all && mp[b * key_padding_mask.strides()[0] + j * key_padding_mask.strides()[1]] != 0;
+  }
+  const Tensor neg_inf = full({}, -std::numeric_limits<double>::infinity(), q.dtype());
+  Tensor weights = softmax(where(pad, neg_inf, scores), -1);
+  if (any_dead) weights = where(dead, zeros({}, q.dtype()), weights);
+  return matmul(weights, v);
+}
+
+}  // namespace vigt

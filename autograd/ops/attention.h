@@ -1,0 +1,24 @@
+#pragma once
+// Scaled dot-product attention composed from differentiable ops (matmul, mul, where, softmax).
+// This plain version is the oracle the fused CPU/CUDA kernels are tested against: keep it simple.
+#include <optional>
+
+#include "tensor/tensor.h"
+
+namespace vigt {
+
+// out = softmax(q k^T * scale + mask) v, per batch and head.
+//   q [B, H, Lq, D], k [B, H, Lk, D], v [B, H, Lk, Dv]: f32/f64, any strides (packed-QKV views are
+//     read in place by the GEMM); Lq and Lk independent (cross-attention).
+//   key_padding_mask: undefined, or u8 [B, Lk] (any strides) where nonzero = this key is padding and
+//     gets zero weight (torch.nn.MultiheadAttention's key_padding_mask=True).
+//   scale: default 1/sqrt(D).
+// Returns [B, H, Lq, Dv]; gradients flow to q, k and v.
+// Fully masked rows: PyTorch returns NaN for a query whose every key is padding (softmax of all
+// -inf). Here such rows get all-zero weights, so their output is 0 and no gradient flows through
+// them - a NaN would otherwise poison every gradient of the batch. The mask is made finite for
+// those rows before the softmax and the weights zeroed after, so no NaN is ever formed.
+Tensor attention(const Tensor& q, const Tensor& k, const Tensor& v, const Tensor& key_padding_mask = Tensor(),
+                 std::optional<double> scale = std::nullopt);
+
+}  // namespace vigt
