@@ -1,9 +1,12 @@
 // layer_norm over the last dim: with/without weight and bias, both eps of the model, hand values.
+#include <omp.h>
+
 #include <cmath>
 
 #include "autograd/ops/ops.h"
 #include "op_harness.h"
 #include "reference.h"
+#include "tensor/random.h"
 
 using namespace vigt;
 using vigt::test::InputSpec;
@@ -101,4 +104,22 @@ TEST_CASE("op/layer_norm rejects bad input") {
   CHECK_THROWS_AS(layer_norm(zeros({2, 3}), Tensor(), zeros({3}, DType::f64), 1e-5), std::invalid_argument);
   CHECK_THROWS_AS(layer_norm(scalar_tensor(1.0), Tensor(), Tensor(), 1e-5), std::invalid_argument);
   CHECK_THROWS_AS(layer_norm(zeros({2, 3}), Tensor(), Tensor(), -1.0), std::invalid_argument);
+}
+
+TEST_CASE("op/layer_norm is bitwise identical at any thread count") {
+  // 512 rows x 200 columns: both passes split over threads (rows for dx, column blocks for dw/db).
+  Generator gen(3);
+  Tensor x0 = uniform({512, 200}, -2, 2, DType::f32, gen), w0 = uniform({200}, -1, 1, DType::f32, gen), b0 = uniform({200}, -1, 1, DType::f32, gen);
+  Tensor gy = uniform({512, 200}, -1, 1, DType::f32, gen);
+  auto run = [&](int threads) {
+    const int saved = omp_get_max_threads();
+    omp_set_num_threads(threads);
+    Tensor x = clone(x0).set_requires_grad(), w = clone(w0).set_requires_grad(), b = clone(b0).set_requires_grad();
+    Tensor y = layer_norm(x, w, b, 1e-6);
+    backward(y, gy);
+    omp_set_num_threads(saved);
+    return std::vector<std::vector<double>>{to_vector(y), to_vector(x.grad()), to_vector(w.grad()), to_vector(b.grad())};
+  };
+  const auto one = run(1), many = run(4);
+  for (size_t i = 0; i < one.size(); ++i) CHECK(one[i] == many[i]);
 }
