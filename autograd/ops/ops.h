@@ -5,6 +5,7 @@
 #include "autograd/ops/attention.h"
 #include "autograd/ops/conv.h"
 #include "autograd/ops/elementwise.h"
+#include "autograd/ops/grid_sample.h"
 #include "autograd/ops/index_ops.h"
 #include "autograd/ops/linalg.h"
 #include "autograd/ops/loss.h"

@@ -1,0 +1,59 @@
+#include "autograd/ops/grid_sample.h"
+
+#include <string>
+
+#include "autograd/engine.h"
+#include "autograd/ops/dispatch.h"
+#include "autograd/saved_tensor.h"
+#include "kernels/cpu/grid_sample.h"
+
+namespace vigt {
+
+using autograd::Node;
+using autograd::SavedTensor;
+
+namespace {
+
+cpu::GridPadding kernel_padding(GridSamplePadding p) { return p == GridSamplePadding::border ? cpu::GridPadding::border : cpu::GridPadding::zeros; }
+
+struct GridSampleBackward final : Node {
+  SavedTensor x, grid;
+  cpu::GridPadding padding;
+  bool align_corners, x_needs, grid_needs;
+  GridSampleBackward(const Tensor& x, const Tensor& grid, cpu::GridPadding padding, bool align_corners)
+      : x(x), grid(grid), padding(padding), align_corners(align_corners), x_needs(x.requires_grad()), grid_needs(grid.requires_grad()) {}
+  std::string name() const override { return "grid_sample_backward"; }
+  void release_saved() override { x.reset(); grid.reset(); }
+  std::vector<Tensor> apply(std::vector<Tensor> grads) override {
+    const Tensor& xv = x.unpack(name());
+    const Tensor& gv = grid.unpack(name());
+    Tensor gx, gg;
+    if (!grads[0].defined()) return {gx, gg};
+    if (x_needs) gx = empty(xv.shape(), xv.dtype());
+    if (grid_needs) gg = empty(gv.shape(), gv.dtype());
+    cpu::grid_sample_backward(grads[0], xv, gv, padding, align_corners, gx, gg);
+    return {gx, gg};
+  }
+};
+
+}  // namespace
+
+Tensor grid_sample(const Tensor& x, const Tensor& grid, GridSamplePadding padding, bool align_corners) {
+  const char* op = "grid_sample";
+  ops_detail::common_device(op, {&x, &grid});
+  ops_detail::floating(op, x);
+  ops_detail::same_dtype(op, x, grid);
+  if (x.dim() != 4) throw std::invalid_argument(std::string(op) + ": x must be [N, C, H, W], got " + shape_str(x.shape()));
+  if (grid.dim() != 4 || grid.size(3) != 2)
+    throw std::invalid_argument(std::string(op) + ": grid must be [N, Ho, Wo, 2], got " + shape_str(grid.shape()));
+  if (grid.size(0) != x.size(0))
+    throw std::invalid_argument(std::string(op) + ": batch sizes differ: x " + shape_str(x.shape()) + ", grid " + shape_str(grid.shape()));
+  if (x.size(2) < 1 || x.size(3) < 1) throw std::invalid_argument(std::string(op) + ": empty input plane " + shape_str(x.shape()));
+  const cpu::GridPadding pad = kernel_padding(padding);
+  Tensor out = empty({x.size(0), x.size(1), grid.size(1), grid.size(2)}, x.dtype());
+  cpu::grid_sample_forward(x, grid, pad, align_corners, out);
+  if (autograd::needs_grad({x, grid})) autograd::record(std::make_shared<GridSampleBackward>(x, grid, pad, align_corners), {x, grid}, {out});
+  return out;
+}
+
+}  // namespace vigt
