@@ -1,10 +1,13 @@
 // conv2d and conv_transpose2d: the configurations the model uses (patch embed 14x14/14, 1x1,
 // 3x3 pad 1, 3x3 stride 2 pad 1; transposed k = s = 2 and 4) plus general and overlapping ones.
+#include <omp.h>
+
 #include <stdexcept>
 
 #include "autograd/ops/ops.h"
 #include "op_harness.h"
 #include "reference.h"
+#include "tensor/random.h"
 
 using namespace vigt;
 using vigt::test::InputSpec;
@@ -149,4 +152,26 @@ TEST_CASE("op/conv_transpose2d k = s places each input pixel's kernel in its own
                                         3.5, 6.5, 0.5, 0.5,  //
                                         9.5, 12.5, 0.5, 0.5};
   CHECK(out == expected);
+}
+
+TEST_CASE("op/conv2d and conv_transpose2d are the same at any thread count") {
+  // im2col/col2im split rows/channels between threads and the GEMM splits M and N only, so every
+  // output and gradient element is summed in one fixed order: bitwise equal for 1 and 3 threads.
+  // Sizes above the im2col/col2im parallel threshold (2^15 column elements).
+  Tensor x = uniform({2, 16, 40, 40}, -1, 1, DType::f32).set_requires_grad();
+  Tensor w = uniform({32, 16, 3, 3}, -1, 1, DType::f32).set_requires_grad();
+  Tensor b = uniform({32}, -1, 1, DType::f32).set_requires_grad();
+  Tensor wt = uniform({32, 16, 4, 4}, -1, 1, DType::f32).set_requires_grad();  // transposed: 32 -> 16
+  auto run = [&](int threads) {
+    const int before = omp_get_max_threads();
+    omp_set_num_threads(threads);
+    for (const Tensor* t : {&x, &w, &b, &wt}) t->set_grad(Tensor());
+    Tensor y = conv2d(x, w, b, {2, 2}, {1, 1});                   // [2, 32, 20, 20]
+    Tensor z = conv_transpose2d(y, wt, Tensor(), {2, 2}, {1, 1});  // [2, 16, 40, 40], overlapping
+    Generator gen(7);
+    backward(z, uniform(z.shape(), -1, 1, DType::f32, gen));
+    omp_set_num_threads(before);
+    return std::vector<std::vector<double>>{to_vector(z), to_vector(x.grad()), to_vector(w.grad()), to_vector(b.grad()), to_vector(wt.grad())};
+  };
+  CHECK(run(1) == run(3));
 }

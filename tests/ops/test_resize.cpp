@@ -1,5 +1,7 @@
 // Bilinear / bicubic interpolate (size and scale-factor forms, align_corners both ways, up and down),
 // the antialiased bilinear downscale, hand-computed index rules, and the ViT pos-embed fixture.
+#include <omp.h>
+
 #include <cmath>
 #include <optional>
 #include <stdexcept>
@@ -8,6 +10,7 @@
 #include "op_harness.h"
 #include "reference.h"
 #include "shared_path.h"
+#include "tensor/random.h"
 #include "tensor/safetensors.h"
 #include "tensor/view.h"
 
@@ -305,4 +308,26 @@ TEST_CASE("op/interpolate_bicubic reproduces the official ViT pos-embed resample
   for (size_t i = 0; i < by_size.size(); ++i) size_diff = std::max(size_diff, std::abs(want[64 + i] - by_size[i]));
   MESSAGE("size rule instead: max |diff| = " << size_diff);
   CHECK(size_diff > 1e-4);
+}
+
+TEST_CASE("op/interpolate forward and backward are the same at any thread count") {
+  // Backward scatters several outputs into one input pixel; each plane is owned by one thread and
+  // walked in a fixed order, so the result must be bitwise independent of the thread count.
+  Tensor x = uniform({2, 6, 24, 20}, -1, 1, DType::f32).set_requires_grad();
+  auto run = [&](int threads) {
+    const int before = omp_get_max_threads();
+    omp_set_num_threads(threads);
+    std::vector<std::vector<double>> r;
+    for (int cubic = 0; cubic < 2; ++cubic) {
+      x.set_grad(Tensor());
+      Tensor y = cubic ? interpolate_bicubic_scale(x, {1.7, 2.3}, false) : interpolate_bilinear(x, {37, 50}, true);
+      Generator gen(11);
+      backward(y, uniform(y.shape(), -1, 1, DType::f32, gen));
+      r.push_back(to_vector(y));
+      r.push_back(to_vector(x.grad()));
+    }
+    omp_set_num_threads(before);
+    return r;
+  };
+  CHECK(run(1) == run(3));
 }
