@@ -27,7 +27,7 @@ inline __mmask16 lane_mask(int valid) {  // the first `valid` of 16 lanes (valid
 // loads and stores (masked stores are slower on Zen); the arithmetic is the same for full and edge tiles,
 // so an element's rounding never depends on its position in the grid.
 template <int MR, int NV>
-inline void store_tile(__m512 (&acc)[MR][NV], float alpha, float beta, float* c, int64_t ldc, int rows,
+__attribute__((always_inline)) inline void store_tile(__m512 (&acc)[MR][NV], float alpha, float beta, float* c, int64_t ldc, int rows,
                        __mmask16 m0, __mmask16 m1) {
   const __m512 va = _mm512_set1_ps(alpha), vb = _mm512_set1_ps(beta);
   const __mmask16 masks[2] = {m0, m1};
@@ -50,13 +50,19 @@ inline void store_tile(__m512 (&acc)[MR][NV], float alpha, float beta, float* c,
       }
     }
   } else {
-    for (int i = 0; i < rows; ++i)
+    // Unrolled with constant indices like the branches above: a runtime index into acc would force
+    // GCC to keep acc in memory, and it then stores every accumulator in every k iteration.
+#pragma GCC unroll 12
+    for (int i = 0; i < MR; ++i) {
+      if (i >= rows) break;
+#pragma GCC unroll 2
       for (int v = 0; v < NV; ++v) {
         float* p = c + i * ldc + 16 * v;
         const __m512 scaled = _mm512_mul_ps(va, acc[i][v]);
         const __m512 out = beta == 0.0f ? scaled : _mm512_fmadd_ps(vb, _mm512_maskz_loadu_ps(masks[v], p), scaled);
         _mm512_mask_storeu_ps(p, masks[v], out);
       }
+    }
   }
 }
 
@@ -65,26 +71,34 @@ inline void store_tile(__m512 (&acc)[MR][NV], float alpha, float beta, float* c,
 // Packed 12 x 32 microkernel; arguments as MicroKernel in gemm_internal.h (a: k x 12, b: k x 32).
 void sgemm_ukernel_avx512(int64_t k, const float* a, const float* b, float alpha, float beta, float* c,
                           int64_t ldc, int m_valid, int n_valid) {
-  // The C tile is touched only after the k loop; fetching its 24 lines now hides their latency.
+  // The C tile (24 lines, often in L3 or DRAM) is touched only after the k loop. Fetching it into L1
+  // at the start does not work: the A micropanel streaming through L1 evicts it again before the end.
+  // So: into L2 now, into L1 kCTail steps before the end.
+  constexpr int64_t kCTail = 24;
   for (int i = 0; i < m_valid; ++i) {
-    _mm_prefetch(reinterpret_cast<const char*>(c + i * ldc), _MM_HINT_T0);
-    _mm_prefetch(reinterpret_cast<const char*>(c + i * ldc + 16), _MM_HINT_T0);
+    _mm_prefetch(reinterpret_cast<const char*>(c + i * ldc), _MM_HINT_T1);
+    _mm_prefetch(reinterpret_cast<const char*>(c + i * ldc + 16), _MM_HINT_T1);
   }
   __m512 acc[kMR][2];
 #pragma GCC unroll 12
   for (int i = 0; i < kMR; ++i) acc[i][0] = acc[i][1] = _mm512_setzero_ps();
-  for (int64_t p = 0; p < k; ++p) {
-    const __m512 b0 = _mm512_load_ps(b);
-    const __m512 b1 = _mm512_load_ps(b + 16);
+  auto step = [&](int64_t p) {
+    const __m512 b0 = _mm512_load_ps(b + p * kNR);
+    const __m512 b1 = _mm512_load_ps(b + p * kNR + 16);
 #pragma GCC unroll 12
     for (int i = 0; i < kMR; ++i) {
-      const __m512 ai = _mm512_set1_ps(a[i]);
+      const __m512 ai = _mm512_set1_ps(a[p * kMR + i]);
       acc[i][0] = _mm512_fmadd_ps(ai, b0, acc[i][0]);
       acc[i][1] = _mm512_fmadd_ps(ai, b1, acc[i][1]);
     }
-    a += kMR;
-    b += kNR;
+  };
+  const int64_t k_main = std::max<int64_t>(0, k - kCTail);
+  for (int64_t p = 0; p < k_main; ++p) step(p);
+  for (int i = 0; i < m_valid; ++i) {
+    _mm_prefetch(reinterpret_cast<const char*>(c + i * ldc), _MM_HINT_T0);
+    _mm_prefetch(reinterpret_cast<const char*>(c + i * ldc + 16), _MM_HINT_T0);
   }
+  for (int64_t p = k_main; p < k; ++p) step(p);
   store_tile<kMR, 2>(acc, alpha, beta, c, ldc, m_valid, lane_mask(n_valid), lane_mask(n_valid - 16));
 }
 
@@ -193,21 +207,23 @@ template <int ROWS, int NV, bool A_CONTIG_K>
 void direct_tile(const GemmArgs<float>& g, int64_t i0, int64_t j0, __mmask16 m0, __mmask16 m1) {
   __m512 acc[ROWS][NV];
 #pragma GCC unroll 12
-  for (int i = 0; i < ROWS; ++i)
-#pragma GCC unroll 2
-    for (int v = 0; v < NV; ++v) acc[i][v] = _mm512_setzero_ps();
+  for (int i = 0; i < ROWS; ++i) {
+    acc[i][0] = _mm512_setzero_ps();
+    if constexpr (NV == 2) acc[i][NV - 1] = _mm512_setzero_ps();
+  }
+  // Everything the loop needs in locals, and one explicit statement per accumulator: otherwise GCC
+  // keeps acc in memory and stores all of it every iteration.
   const float* a = g.a + i0 * g.rs_a;
   const float* b = g.b + j0;
-  const int64_t rs_a = g.rs_a, cs_a = g.cs_a, ldb = g.rs_b;
-  for (int64_t p = 0; p < g.k; ++p) {
-    __m512 bv[NV];
-    bv[0] = _mm512_maskz_loadu_ps(m0, b);
-    if constexpr (NV == 2) bv[1] = _mm512_maskz_loadu_ps(m1, b + 16);
+  const int64_t rs_a = g.rs_a, cs_a = g.cs_a, ldb = g.rs_b, k = g.k;
+  for (int64_t p = 0; p < k; ++p) {
+    const __m512 b0 = _mm512_maskz_loadu_ps(m0, b);
+    const __m512 b1 = NV == 2 ? _mm512_maskz_loadu_ps(m1, b + 16) : b0;
 #pragma GCC unroll 12
     for (int i = 0; i < ROWS; ++i) {
       const __m512 ai = _mm512_set1_ps(A_CONTIG_K ? a[i * rs_a + p] : a[i * rs_a + p * cs_a]);
-#pragma GCC unroll 2
-      for (int v = 0; v < NV; ++v) acc[i][v] = _mm512_fmadd_ps(ai, bv[v], acc[i][v]);
+      acc[i][0] = _mm512_fmadd_ps(ai, b0, acc[i][0]);
+      if constexpr (NV == 2) acc[i][NV - 1] = _mm512_fmadd_ps(ai, b1, acc[i][NV - 1]);
     }
     b += ldb;
   }
@@ -232,13 +248,15 @@ void direct_rows(const GemmArgs<float>& g, int rows, int64_t i0, int64_t j0, __m
   }
 }
 
+// Row tiles outer, column strips inner: the 12 x k strip of A is read from memory once and then from L1
+// for the remaining strips, while B (k x n, at most kDirectMaxK x ... small here) stays in L1/L2.
 template <bool A_CONTIG_K>
 void direct_range(const GemmArgs<float>& g, int64_t m_begin, int64_t m_end) {
-  for (int64_t j0 = 0; j0 < g.n; j0 += kNR) {
-    const int nv = int(std::min<int64_t>(kNR, g.n - j0));
-    const __mmask16 m0 = lane_mask(nv), m1 = lane_mask(nv - 16);
-    for (int64_t i0 = m_begin; i0 < m_end; i0 += kMR) {
-      const int rows = int(std::min<int64_t>(kMR, m_end - i0));
+  for (int64_t i0 = m_begin; i0 < m_end; i0 += kMR) {
+    const int rows = int(std::min<int64_t>(kMR, m_end - i0));
+    for (int64_t j0 = 0; j0 < g.n; j0 += kNR) {
+      const int nv = int(std::min<int64_t>(kNR, g.n - j0));
+      const __mmask16 m0 = lane_mask(nv), m1 = lane_mask(nv - 16);
       if (nv > 16)
         direct_rows<2, A_CONTIG_K>(g, rows, i0, j0, m0, m1);
       else
