@@ -21,6 +21,13 @@ const Tensor& Module::register_buffer(const std::string& name, Tensor value) {
   return buffers_.back().second;
 }
 
+Module* Module::container(const std::string& name) {
+  for (auto& [n, c] : children_)
+    if (n == name) return c.get();
+  children_.emplace_back(name, std::make_shared<Module>());
+  return children_.back().second.get();
+}
+
 void Module::collect(const std::string& prefix, std::vector<std::pair<std::string, Module*>>& out) const {
   out.emplace_back(prefix, const_cast<Module*>(this));
   for (const auto& [name, child] : children_) child->collect(prefix.empty() ? name : prefix + "." + name, out);

@@ -57,11 +57,23 @@ class Module {
   const Tensor& register_buffer(const std::string& name, Tensor value);
   template <typename M>
   std::shared_ptr<M> register_module(const std::string& name, std::shared_ptr<M> module) {
+    for (const auto& [n, c] : children_)
+      if (n == name) throw std::logic_error("register_module: '" + name + "' registered twice");
     children_.emplace_back(name, module);
     return module;
   }
+  // Registers `module` under a dotted path ("0.module.module"), creating empty containers for
+  // the intermediate names. The official code wraps blocks in Sequential / residual / LayerScale
+  // wrappers that carry no parameters of their own; this reproduces their names without them.
+  template <typename M>
+  std::shared_ptr<M> register_module_at(const std::string& path, std::shared_ptr<M> module) {
+    const size_t dot = path.find('.');
+    if (dot == std::string::npos) return register_module(path, std::move(module));
+    return container(path.substr(0, dot))->register_module_at(path.substr(dot + 1), std::move(module));
+  }
 
  private:
+  Module* container(const std::string& name);  // child `name`, created empty if absent
   void collect(const std::string& prefix, std::vector<std::pair<std::string, Module*>>& out) const;
   Tensor* find(const std::string& full_name);
 

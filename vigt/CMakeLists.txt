@@ -1,1 +1,1 @@
-# placeholder until the layer has sources
+vigt_layer_library(vigt_vigt DIRS . DEPS vigt_nn nlohmann_json::nlohmann_json)

@@ -1,0 +1,85 @@
+// The model's structure: the paper config reproduces the official state dict key for key, the
+// summary counts what it should, and batching with padding masks exactly the padded keys.
+#include <doctest/doctest.h>
+
+#include <fstream>
+#include <nlohmann/json.hpp>
+
+#include "autograd/ops/ops.h"
+#include "tests/shared_path.h"
+#include "vigt/summary.h"
+#include "vigt/vigt_model.h"
+
+using namespace vigt;
+using namespace vigt::model;
+
+namespace {
+std::string config_path(const std::string& name) { return std::string(VIGT_CONFIGS_DIR) + "/" + name + ".json"; }
+}  // namespace
+
+TEST_CASE("model/paper config has exactly the official keys and shapes") {
+  nlohmann::json official;
+  std::ifstream(test::shared_path("fixtures/official-paper-keys.json")) >> official;
+  ViGT m(ViGTConfig::from_file(config_path("paper")), 0);
+  auto sd = m.state_dict();
+  std::map<std::string, Shape> expected;
+  for (const auto& row : official["keys"]) expected[row[0].get<std::string>()] = row[1].get<Shape>();
+  std::vector<std::string> missing, extra, wrong;
+  for (const auto& [k, s] : expected) {
+    auto it = sd.find(k);
+    if (it == sd.end()) missing.push_back(k);
+    else if (it->second.shape() != s) wrong.push_back(k + " " + shape_str(it->second.shape()) + " vs " + shape_str(s));
+  }
+  for (const auto& [k, t] : sd)
+    if (!expected.count(k)) extra.push_back(k);
+  CHECK_MESSAGE(missing.empty(), "missing: " << (missing.empty() ? "" : missing[0]) << " (+" << missing.size() << ")");
+  CHECK_MESSAGE(extra.empty(), "unexpected: " << (extra.empty() ? "" : extra[0]) << " (+" << extra.size() << ")");
+  CHECK_MESSAGE(wrong.empty(), "shape: " << (wrong.empty() ? "" : wrong[0]));
+  CHECK(int64_t(sd.size()) == official["num_tensors"].get<int64_t>());
+  CHECK(m.num_parameters() == official["total_parameters"].get<int64_t>());
+  CHECK(m.num_parameters(true) == official["trainable_parameters"].get<int64_t>());
+  // FLOPs against vigt-reference.md 7.1 (6 cameras of 182 x 336): 1194 / 194.8 / 963.4 GFLOPs.
+  const FlopCount f = forward_flops(m.config, 6, 182, 336);
+  CHECK(f.vit / 1e9 == doctest::Approx(1194).epsilon(0.005));
+  CHECK(f.projectors / 1e9 == doctest::Approx(194.8).epsilon(0.005));
+  CHECK(f.dpt / 1e9 == doctest::Approx(963.4).epsilon(0.005));
+  const std::string text = summary_text(m, 6, 182, 336, 300000);
+  CHECK(text.find("parameters: 389125217\n") != std::string::npos);
+}
+
+TEST_CASE("model/tiny and micro configs build with the documented sizes") {
+  ViGT tiny(ViGTConfig::from_file(config_path("tiny")), 0);
+  CHECK(tiny.num_parameters() == 5152769);  // vigt-reference.md 7.2
+  ViGT micro(ViGTConfig::from_file(config_path("micro")), 0);
+  CHECK(micro.num_parameters() == 573825);  // the official-micro fixture
+}
+
+TEST_CASE("model/config errors name the file and the key") {
+  CHECK_THROWS_WITH_AS(ViGTConfig::from_json_text("{\"vigt_hf_config\": {\"cam2bev_bev_shap\": [4, 4]}}", "x.json"),
+                       doctest::Contains("x.json: vigt_hf_config: unknown key 'cam2bev_bev_shap'"), std::runtime_error);
+  CHECK_THROWS_WITH_AS(ViGTConfig::from_json_text("{not json", "y.json"), doctest::Contains("y.json: not valid JSON"), std::runtime_error);
+  CHECK_THROWS_WITH_AS(ViGTConfig::from_file("/nonexistent/c.json"), doctest::Contains("/nonexistent/c.json"), std::runtime_error);
+}
+
+TEST_CASE("model/padding masks every padded key (not one too few)") {
+  // Two samples of different camera counts: the shorter one's BEV features must be the same
+  // whether it runs alone or padded in a batch. The release's mask (arange > len) leaves the
+  // first pad position unmasked, which would change them.
+  ViGTConfig c = ViGTConfig::from_file(config_path("micro"));
+  ViGT m(c, 3);
+  NoGradGuard no_grad;
+  Generator gen(11);
+  Tensor a = normal({3, 3, 28, 56}, 0, 1, DType::f32, gen), b = normal({1, 3, 28, 56}, 0, 1, DType::f32, gen);
+  EncodeTrace trace;
+  Tensor both = m.encode({CameraSet{a, 1}, CameraSet{b, 0}}, &trace);
+  Tensor alone = m.encode({CameraSet{b, 0}});
+  REQUIRE(trace.key_padding_mask.defined());
+  const auto mask = to_vector(trace.key_padding_mask);
+  const int64_t L = 1 + 2 * 4;  // tokens per camera at 28 x 56
+  for (int64_t i = 0; i < 3 * L; ++i) CHECK(mask[3 * L + i] == (i >= L ? 1.0 : 0.0));
+  const auto x = to_vector(select(both, 0, 1)), y = to_vector(select(alone, 0, 0));
+  double err = 0, mx = 0;
+  for (size_t i = 0; i < x.size(); ++i) { err = std::max(err, std::abs(x[i] - y[i])); mx = std::max(mx, std::abs(y[i])); }
+  // Same sums up to the masked (exactly zero-weighted) keys: only GEMM blocking may differ.
+  CHECK(err <= 1e-5 * mx);
+}

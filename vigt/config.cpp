@@ -1,0 +1,141 @@
+#include "vigt/config.h"
+
+#include <fstream>
+#include <nlohmann/json.hpp>
+#include <set>
+#include <sstream>
+#include <stdexcept>
+
+namespace vigt::model {
+
+namespace {
+using nlohmann::json;
+
+struct Reader {
+  const json& obj;
+  std::string where;
+  std::set<std::string> used;
+
+  template <typename T>
+  void get(const char* key, T& out) {
+    used.insert(key);
+    if (!obj.contains(key)) return;
+    try {
+      out = obj.at(key).get<T>();
+    } catch (const json::exception& e) {
+      throw std::runtime_error(where + "." + key + ": " + e.what());
+    }
+  }
+  void ignore(const char* key) { used.insert(key); }
+  void finish() const {
+    for (auto it = obj.begin(); it != obj.end(); ++it)
+      if (!used.count(it.key())) throw std::runtime_error(where + ": unknown key '" + it.key() + "'");
+  }
+};
+}  // namespace
+
+ViGTConfig ViGTConfig::from_file(const std::string& path) {
+  std::ifstream in(path);
+  if (!in) throw std::runtime_error(path + ": cannot open the config file");
+  std::stringstream ss;
+  ss << in.rdbuf();
+  return from_json_text(ss.str(), path);
+}
+
+ViGTConfig ViGTConfig::from_json_text(const std::string& text, const std::string& source) {
+  json root;
+  try {
+    root = json::parse(text);
+  } catch (const json::exception& e) {
+    throw std::runtime_error(source + ": not valid JSON: " + e.what());
+  }
+  if (!root.is_object()) throw std::runtime_error(source + ": the config must be a JSON object");
+  ViGTConfig c;
+  if (root.contains("name")) c.name = root["name"].get<std::string>();
+  if (root.contains("image_short_side")) c.image_short_side = root["image_short_side"].get<int64_t>();
+  if (root.contains("vigt_hf_config")) {
+    Reader r{root["vigt_hf_config"], source + ": vigt_hf_config"};
+    r.ignore("backbone_model_name");
+    r.get("intermediate_layers", c.intermediate_layers);
+    r.get("add_cls_tokens", c.add_cls_tokens);
+    r.get("cam2bev_num_layers", c.cam2bev_num_layers);
+    r.get("cam2bev_input_channels", c.cam2bev_input_channels);
+    r.get("cam2bev_feature_size", c.cam2bev_feature_size);
+    r.get("cam2bev_bev_shape", c.cam2bev_bev_shape);
+    r.get("cam2bev_use_sa", c.cam2bev_use_sa);
+    r.get("dpt_input_channels", c.dpt_input_channels);
+    r.get("dpt_output_channels", c.dpt_output_channels);
+    r.get("dpt_out_channels", c.dpt_out_channels);
+    r.get("dpt_original_shape", c.dpt_original_shape);
+    r.get("dpt_output_shape", c.dpt_output_shape);
+    r.get("dpt_pos_embed", c.dpt_pos_embed);
+    r.get("implicit_f_channels", c.implicit_f_channels);
+    r.get("implicit_width", c.implicit_width);
+    r.get("implicit_num_blocks", c.implicit_num_blocks);
+    r.ignore("implicit_sampling_mode");
+    r.get("implicit_n_input_dims", c.implicit_n_input_dims);
+    r.get("roi_min", c.roi_min);
+    r.get("roi_max", c.roi_max);
+    r.finish();
+  }
+  if (root.contains("backbone_constructor")) {
+    Reader r{root["backbone_constructor"], source + ": backbone_constructor"};
+    BackboneConfig& b = c.backbone;
+    r.get("img_size", b.img_size);
+    r.get("patch_size", b.patch_size);
+    r.get("embed_dim", b.embed_dim);
+    r.get("depth", b.depth);
+    r.get("num_heads", b.num_heads);
+    r.get("mlp_ratio", b.mlp_ratio);
+    r.get("init_values", b.init_values);
+    r.get("interpolate_offset", b.interpolate_offset);
+    r.get("ln_eps", b.ln_eps);
+    // Constructor arguments that this implementation fixes (checked in validate()).
+    int64_t zero = 0;
+    double zero_d = 0.0;
+    bool flag = true, no_flag = false;
+    r.get("block_chunks", zero);
+    r.get("num_register_tokens", zero);
+    r.get("drop_path_rate", zero_d);
+    r.get("interpolate_antialias", no_flag);
+    r.get("qkv_bias", flag);
+    r.get("proj_bias", flag);
+    r.get("ffn_bias", flag);
+    if (zero != 0 || zero_d != 0.0 || no_flag || !flag)
+      throw std::runtime_error(source + ": backbone_constructor asks for registers, block chunks, drop-path, antialiased pos-embed or bias-free layers, which this implementation does not build");
+    for (const char* k : {"cls", "block_fn", "ffn_layer"}) r.ignore(k);
+    r.finish();
+  }
+  if (root.contains("projector_heads_override")) {
+    const json& o = root["projector_heads_override"];
+    c.projector_heads = {o.at("attn_1").get<int64_t>(), o.at("attn_2").get<int64_t>()};
+  }
+  c.validate(source);
+  return c;
+}
+
+void ViGTConfig::validate(const std::string& source) const {
+  auto fail = [&](const std::string& what) { throw std::runtime_error(source + ": " + what); };
+  const BackboneConfig& b = backbone;
+  if (b.embed_dim % b.num_heads) fail("backbone embed_dim must be divisible by num_heads");
+  if (b.img_size % b.patch_size) fail("backbone img_size must be a multiple of patch_size");
+  if (int64_t(intermediate_layers.size()) != cam2bev_num_layers) fail("intermediate_layers must list cam2bev_num_layers layers");
+  for (int64_t l : intermediate_layers)
+    if (l < 0 || l >= b.depth) fail("intermediate layer " + std::to_string(l) + " outside the backbone depth");
+  if (cam2bev_input_channels != b.embed_dim) fail("cam2bev_input_channels must equal the backbone embed_dim");
+  for (int64_t h : projector_heads)
+    if (h <= 0 || cam2bev_feature_size % h) fail("projector heads must divide cam2bev_feature_size");
+  if (dpt_input_channels != cam2bev_feature_size) fail("dpt_input_channels must equal cam2bev_feature_size");
+  if (dpt_original_shape != cam2bev_bev_shape) fail("dpt_original_shape must equal cam2bev_bev_shape");
+  if (dpt_output_shape[0] % 4 || dpt_output_shape[1] % 4) fail("dpt_output_shape must be a multiple of the fake patch size 4");
+  if (implicit_f_channels != dpt_output_channels) fail("implicit_f_channels must equal dpt_output_channels");
+  if (implicit_n_input_dims != 3) fail("implicit_n_input_dims must be 3 (x, y, z)");
+  for (int i = 0; i < 3; ++i)
+    if (!(roi_min[i] < roi_max[i])) fail("roi_min must be below roi_max");
+  if (dpt_pos_embed) {
+    for (int64_t oc : dpt_out_channels) if (oc % 4) fail("dpt_out_channels must be multiples of 4 for the sin-cos embedding");
+    if (dpt_output_channels % 4) fail("dpt_output_channels must be a multiple of 4 for the sin-cos embedding");
+  }
+}
+
+}  // namespace vigt::model

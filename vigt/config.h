@@ -1,0 +1,56 @@
+#pragma once
+// The model's configuration, read from the same JSON keys the official release and its fixtures
+// use ("vigt_hf_config" = ViGTHFConfig's fields, "backbone_constructor" = DINOv2's constructor
+// arguments, optional "projector_heads_override"), so a fixture's config.json builds its model.
+#include <array>
+#include <string>
+#include <vector>
+
+namespace vigt::model {
+
+struct BackboneConfig {        // DINOv2 ViT
+  int64_t img_size = 518;      // pos-embed base grid = img_size / patch_size per side
+  int64_t patch_size = 14;
+  int64_t embed_dim = 1024;
+  int64_t depth = 24;
+  int64_t num_heads = 16;
+  double mlp_ratio = 4.0;
+  double init_values = 1.0;    // LayerScale init
+  double interpolate_offset = 0.1;
+  double ln_eps = 1e-6;
+  int64_t pos_grid() const { return img_size / patch_size; }
+};
+
+struct ViGTConfig {
+  BackboneConfig backbone;
+  std::vector<int64_t> intermediate_layers{20, 21, 22, 23};
+  bool add_cls_tokens = true;
+  int64_t cam2bev_num_layers = 4;
+  int64_t cam2bev_input_channels = 1024;
+  int64_t cam2bev_feature_size = 1024;
+  std::array<int64_t, 2> cam2bev_bev_shape{32, 32};
+  bool cam2bev_use_sa = false;
+  std::array<int64_t, 2> projector_heads{16, 8};  // CA1, CA2 (BevProjector hard-codes 16/8)
+  int64_t dpt_input_channels = 1024;
+  int64_t dpt_output_channels = 256;
+  std::array<int64_t, 4> dpt_out_channels{256, 512, 1024, 1024};
+  std::array<int64_t, 2> dpt_original_shape{32, 32};
+  std::array<int64_t, 2> dpt_output_shape{256, 256};
+  bool dpt_pos_embed = true;
+  int64_t implicit_f_channels = 256;
+  int64_t implicit_width = 32;
+  int64_t implicit_num_blocks = 5;
+  int64_t implicit_n_input_dims = 3;
+  std::array<double, 3> roi_min{-40, -40, -1};
+  std::array<double, 3> roi_max{40, 40, 5.4};
+  int64_t image_short_side = 192;  // the demo's Resize(S)
+  std::string name = "paper";
+
+  // Reads a config file (ours in configs/, or a fixture's config.json); unknown keys inside the
+  // model sections are errors naming the key, so a typo cannot silently fall back to a default.
+  static ViGTConfig from_file(const std::string& path);
+  static ViGTConfig from_json_text(const std::string& text, const std::string& source);
+  void validate(const std::string& source) const;
+};
+
+}  // namespace vigt::model

@@ -1,0 +1,55 @@
+#include "vigt/implicit_decoder.h"
+
+#include "autograd/ops/ops.h"
+#include "nn/init.h"
+
+namespace vigt::model {
+
+ImplicitDecoder::ImplicitDecoder(const ViGTConfig& c, Generator& gen) : roi_min(c.roi_min), roi_max(c.roi_max) {
+  const int64_t F = c.implicit_f_channels, Wd = c.implicit_width, D = c.implicit_n_input_dims;
+  zq_projection = register_module("zq_projection", std::make_shared<nn::Linear>(F, Wd, false, gen));
+  q_projection = register_module("q_projection", std::make_shared<nn::Linear>(D, Wd, false, gen));
+  dq_block = register_module_at("dq_predictor.0", std::make_shared<nn::ResidualFullyConnected>(Wd, gen));
+  dq_head = register_module_at("dq_predictor.1", std::make_shared<nn::Linear>(Wd, 2, false, gen));
+  nn::init::normal_(dq_head->weight, 0, 0.01, gen);
+  query_projection = register_module_at("occ_predictor.query_projection", std::make_shared<nn::Linear>(D, Wd, true, gen));
+  for (int64_t k = 0; k < c.implicit_num_blocks; ++k)
+    feature_projections.push_back(register_module_at("occ_predictor.feature_projections." + std::to_string(k), std::make_shared<nn::Linear>(2 * F, Wd, true, gen)));
+  for (int64_t k = 0; k < c.implicit_num_blocks; ++k)
+    residuals.push_back(register_module_at("occ_predictor.residuals." + std::to_string(k), std::make_shared<nn::ResidualFullyConnected>(Wd, gen)));
+  occupancy = register_module_at("occ_predictor.occupancy", std::make_shared<nn::Linear>(Wd, 1, true, gen));
+}
+
+Tensor ImplicitDecoder::normalize_queries(const Tensor& queries) const {
+  // float32 ROI constants, and their difference computed in float32 (5.4f - -1.0f), as the official buffers.
+  Tensor lo = from_vector({roi_min[0], roi_min[1], roi_min[2]}, {3}, queries.dtype());
+  Tensor hi = from_vector({roi_max[0], roi_max[1], roi_max[2]}, {3}, queries.dtype());
+  if (queries.dtype() == DType::f64) { lo = cast(cast(lo, DType::f32), DType::f64); hi = cast(cast(hi, DType::f32), DType::f64); }
+  return clamp((queries - lo) / (hi - lo), 0.0, 1.0);                                  // [B, N, 3]
+}
+
+Tensor ImplicitDecoder::sample(const Tensor& bev, const Tensor& xy) {
+  // grid (x -> W, y -> H) = (y_n, x_n) * 2 - 1: the official code swaps the two columns.
+  Tensor grid = concat({narrow(xy, 2, 1, 1), narrow(xy, 2, 0, 1)}, 2) * 2.0 - 1.0;       // [B, N, 2]
+  Tensor s = grid_sample(bev, unsqueeze(grid, 1), GridSamplePadding::border, /*align_corners=*/false);  // [B, F, 1, N]
+  return permute(select(s, 2, 0), {0, 2, 1});                                           // [B, N, F]
+}
+
+Tensor ImplicitDecoder::forward(const Tensor& bev, const Tensor& queries, DecoderTrace* trace) const {
+  Tensor qn = normalize_queries(queries);                                  // [B, N, 3]
+  Tensor zq = sample(bev, narrow(qn, 2, 0, 2));                            // [B, N, F]
+  Tensor h = q_projection->forward(qn) + zq_projection->forward(zq);       // [B, N, W]
+  h = dq_block->forward(h);                                                // [B, N, W]
+  Tensor dq = dq_head->forward(h);                                         // [B, N, 2]
+  if (trace) trace->dq = dq;
+  Tensor zr = sample(bev, narrow(qn, 2, 0, 2) + dq);                       // [B, N, F] (not clamped: border padding)
+  Tensor f = concat({zq, zr}, 2);                                          // [B, N, 2F]
+  Tensor net = query_projection->forward(qn);                              // [B, N, W]
+  for (size_t k = 0; k < feature_projections.size(); ++k) {
+    net = net + feature_projections[k]->forward(f);                        // [B, N, W]
+    net = residuals[k]->forward(net);                                      // [B, N, W]
+  }
+  return select(occupancy->forward(relu(net)), 2, 0);                      // [B, N]
+}
+
+}  // namespace vigt::model
