@@ -93,9 +93,10 @@ void bmm_into(const Tensor& a, const Tensor& b, const Tensor& c, double beta) {
   VIGT_DISPATCH_FLOATING(a.dtype(), "matmul", [&] { bmm_typed<scalar_t>(a, b, c, scalar_t(beta)); });
 }
 
-// A [rows, cols] view of t's leading dims merged, without a copy when the strides allow.
-Tensor as_2d(const Tensor& t, int64_t cols) {
-  const Shape s{cols == 0 ? 0 : t.numel() / cols, cols};
+// t's leading dims merged into one: a [rows, last] view, without a copy when the strides allow.
+Tensor as_2d(const Tensor& t) {
+  const int64_t cols = t.shape().back();
+  const Shape s{shape_numel(Shape(t.shape().begin(), t.shape().end() - 1)), cols};
   if (view::view_strides(t, s)) return view::reshape_view(t, s);
   return view::reshape_view(contiguous_copy(t), s);
 }
@@ -119,7 +120,7 @@ struct MatmulBackward final : Node {
     const Tensor a2 = av.dim() == 1 ? view::unsqueeze(av, 0) : av;
     const Tensor b2 = bv.dim() == 1 ? view::unsqueeze(bv, 1) : bv;
     const Shape batch = view::broadcast_shapes(Shape(a2.shape().begin(), a2.shape().end() - 2), Shape(b2.shape().begin(), b2.shape().end() - 2), "matmul");
-    const int64_t m = a2.shape()[a2.dim() - 2], k = a2.shape()[a2.dim() - 1], n = b2.shape()[b2.dim() - 1];
+    const int64_t m = a2.shape()[a2.dim() - 2], n = b2.shape()[b2.dim() - 1];
     Shape out_shape = batch;
     out_shape.push_back(m);
     out_shape.push_back(n);
@@ -128,7 +129,7 @@ struct MatmulBackward final : Node {
     if (a_needs) ga = reshape(sum_to(matmul(g2, transpose(b2, -1, -2)), a2.shape()), av.shape());
     if (b_needs) {
       if (b2.dim() == 2 && !batch.empty())  // b shared by every batch entry: sum_i a_i^T g_i = A^T G, one GEMM with K = batch * m
-        gb = matmul(transpose(as_2d(a2, k), 0, 1), as_2d(g2, n));
+        gb = matmul(transpose(as_2d(a2), 0, 1), as_2d(g2));
       else
         gb = sum_to(matmul(transpose(a2, -1, -2), g2), b2.shape());
       gb = reshape(gb, bv.shape());
@@ -147,8 +148,8 @@ struct LinearBackward final : Node {
   std::vector<Tensor> apply(std::vector<Tensor> g) override {
     const Tensor& xv = x.unpack(name());
     const Tensor& wv = w.unpack(name());
-    const int64_t in = wv.shape()[1], out = wv.shape()[0];
-    const Tensor g2 = as_2d(g[0], out);  // [M, out]
+    const int64_t in = wv.shape()[1];
+    const Tensor g2 = as_2d(g[0]);  // [M, out]
     Tensor gx, gw, gb;
     if (x_needs) {
       gx = empty(xv.shape(), xv.dtype(), xv.device());
@@ -156,7 +157,7 @@ struct LinearBackward final : Node {
     }
     if (w_needs) {
       gw = empty(wv.shape(), wv.dtype(), wv.device());
-      bmm_into(view::transpose(g2, 0, 1), as_2d(xv, in), gw, 0.0);  // [out, M] @ [M, in]
+      bmm_into(view::transpose(g2, 0, 1), as_2d(xv), gw, 0.0);  // [out, M] @ [M, in]
     }
     if (b_needs) gb = sum(g2, {0});
     return {gx, gw, gb};
@@ -181,9 +182,10 @@ Tensor matmul(const Tensor& a, const Tensor& b) {
   full.push_back(m);
   full.push_back(n);
   Tensor out_full = empty(full, a.dtype(), a.device());
-  if (b2.dim() == 2 && a2.dim() > 2 && view::view_strides(a2, {a2.numel() / std::max<int64_t>(k, 1), k})) {
+  const int64_t rows = shape_numel(batch) * m;
+  if (b2.dim() == 2 && a2.dim() > 2 && view::view_strides(a2, {rows, k})) {
     // b shared across a's batch: fold the batch into M, one GEMM instead of a batch of thin ones.
-    bmm_into(view::reshape_view(a2, {a2.numel() / std::max<int64_t>(k, 1), k}), b2, view::reshape_view(out_full, {shape_numel(full) / std::max<int64_t>(n, 1), n}), 0.0);
+    bmm_into(view::reshape_view(a2, {rows, k}), b2, view::reshape_view(out_full, {rows, n}), 0.0);
   } else {
     Shape fa = batch, fb = batch;
     fa.push_back(m);
@@ -205,14 +207,14 @@ Tensor linear(const Tensor& x, const Tensor& w, const Tensor& b) {
   if (w.dim() != 2) throw std::invalid_argument("linear: weight must be [out, in], got " + shape_str(w.shape()));
   if (x.dim() < 1 || x.shape().back() != w.shape()[1])
     throw std::invalid_argument("linear: x " + shape_str(x.shape()) + " does not end in in_features = " + std::to_string(w.shape()[1]) + " of weight " + shape_str(w.shape()));
-  const int64_t in = w.shape()[1], out = w.shape()[0];
+  const int64_t out = w.shape()[0];
   if (b.defined()) {
     ops_detail::common_device("linear", {&x, &b});
     ops_detail::same_dtype("linear", x, b);
     if (b.dim() != 1 || b.shape()[0] != out)
       throw std::invalid_argument("linear: bias " + shape_str(b.shape()) + " must be [" + std::to_string(out) + "] for weight " + shape_str(w.shape()));
   }
-  const Tensor x2 = as_2d(x, in);  // [M, in]
+  const Tensor x2 = as_2d(x);  // [M, in]
   Shape out_shape = x.shape();
   out_shape.back() = out;
   Tensor y = empty(out_shape, x.dtype(), x.device());

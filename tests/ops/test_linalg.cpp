@@ -163,6 +163,11 @@ TEST_CASE("op/matmul hand values") {
   CHECK(to_vector(matmul(transpose(a, 0, 1), b)) == std::vector<double>{26, 30, 38, 44});
   CHECK(matmul(from_vector({1, 2, 3}, {3}), from_vector({4, 5, 6}, {3})).item() == 32.0);
   CHECK(matmul(zeros({2, 1, 3, 4}), zeros({5, 4, 2})).shape() == Shape{2, 5, 3, 2});
+  // An empty inner dim is a sum of nothing: zeros, through both the folded and the batched path.
+  for (double x : to_vector(matmul(full({2, 3, 0}, 1.0), full({0, 4}, 1.0)))) CHECK(x == 0.0);
+  for (double x : to_vector(matmul(full({2, 3, 0}, 1.0), full({2, 0, 4}, 1.0)))) CHECK(x == 0.0);
+  CHECK(linear(zeros({2, 0}), zeros({3, 0}), full({3}, 2.0)).shape() == Shape{2, 3});
+  for (double x : to_vector(linear(zeros({2, 0}), zeros({3, 0}), full({3}, 2.0)))) CHECK(x == 2.0);
   // linear: x = [1, 2], w = [[1, 0], [0, 1], [1, 1]], b = [0.5, 0, -1] -> [1.5, 2, 2]
   Tensor y = linear(from_vector({1, 2}, {1, 2}), from_vector({1, 0, 0, 1, 1, 1}, {3, 2}), from_vector({0.5, 0, -1}, {3}));
   CHECK(to_vector(y) == std::vector<double>{1.5, 2, 2});
