@@ -8,3 +8,4 @@ vigt_layer_library(vigt_data DIRS . DEPS vigt_tensor nlohmann_json::nlohmann_jso
 # exactly where aten has them (std::fma in the resize) and nowhere else, so no contraction by the
 # compiler (ISO C++ mode already implies it; this keeps it so under any flags).
 target_compile_options(vigt_data PRIVATE -ffp-contract=off)
+add_subdirectory(synth)
