@@ -11,10 +11,15 @@ namespace {
 constexpr int kMR = 6;
 constexpr int kNR = 16;
 
-// rows x 16 tile of C = alpha * acc + beta * C (beta == 0: C not read), full-width vectors.
-inline void store_full(__m256 (&acc)[kMR][2], float alpha, float beta, float* c, int64_t ldc, int rows) {
+// rows x 16 tile of C = alpha * acc + beta * C (beta == 0: C not read), full-width vectors. Unrolled
+// with constant indices: a runtime index into acc makes GCC keep acc in memory inside the k loop.
+__attribute__((always_inline)) inline void store_full(__m256 (&acc)[kMR][2], float alpha, float beta, float* c,
+                                                      int64_t ldc, int rows) {
   const __m256 va = _mm256_set1_ps(alpha), vb = _mm256_set1_ps(beta);
-  for (int i = 0; i < rows; ++i) {
+#pragma GCC unroll 6
+  for (int i = 0; i < kMR; ++i) {
+    if (i >= rows) break;
+#pragma GCC unroll 2
     for (int v = 0; v < 2; ++v) {
       float* p = c + i * ldc + 8 * v;
       const __m256 scaled = _mm256_mul_ps(va, acc[i][v]);
@@ -29,6 +34,7 @@ inline void store_full(__m256 (&acc)[kMR][2], float alpha, float beta, float* c,
 void sgemm_ukernel_avx2(int64_t k, const float* a, const float* b, float alpha, float beta, float* c,
                         int64_t ldc, int m_valid, int n_valid) {
   __m256 acc[kMR][2];
+#pragma GCC unroll 6
   for (int i = 0; i < kMR; ++i) acc[i][0] = acc[i][1] = _mm256_setzero_ps();
   for (int64_t p = 0; p < k; ++p) {
     const __m256 b0 = _mm256_load_ps(b);
@@ -42,18 +48,20 @@ void sgemm_ukernel_avx2(int64_t k, const float* a, const float* b, float alpha, 
     a += kMR;
     b += kNR;
   }
-  if (n_valid == kNR) {
-    store_full(acc, alpha, beta, c, ldc, m_valid);
-    return;
+  // Edge tiles run the same vector epilogue on a copy of the valid part of C, then copy it back
+  // (one store_full call site, so acc stays in registers).
+  alignas(32) float tile[kMR * kNR];
+  const bool edge = n_valid != kNR;
+  if (edge) {
+    for (int i = 0; i < kMR * kNR; ++i) tile[i] = 0.0f;
+    if (beta != 0.0f)
+      for (int i = 0; i < m_valid; ++i)
+        for (int j = 0; j < n_valid; ++j) tile[i * kNR + j] = c[i * ldc + j];
   }
-  // Edge tile: run the same vector epilogue on a copy of the valid part of C, then copy it back.
-  alignas(32) float tile[kMR * kNR] = {};
-  if (beta != 0.0f)
+  store_full(acc, alpha, beta, edge ? tile : c, edge ? kNR : ldc, m_valid);
+  if (edge)
     for (int i = 0; i < m_valid; ++i)
-      for (int j = 0; j < n_valid; ++j) tile[i * kNR + j] = c[i * ldc + j];
-  store_full(acc, alpha, beta, tile, kNR, m_valid);
-  for (int i = 0; i < m_valid; ++i)
-    for (int j = 0; j < n_valid; ++j) c[i * ldc + j] = tile[i * kNR + j];
+      for (int j = 0; j < n_valid; ++j) c[i * ldc + j] = tile[i * kNR + j];
 }
 
 }  // namespace vigt::cpu::gemm_detail

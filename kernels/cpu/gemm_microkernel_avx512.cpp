@@ -252,8 +252,20 @@ void direct_rows(const GemmArgs<float>& g, int rows, int64_t i0, int64_t j0, __m
 // for the remaining strips, while B (k x n, at most kDirectMaxK x ... small here) stays in L1/L2.
 template <bool A_CONTIG_K>
 void direct_range(const GemmArgs<float>& g, int64_t m_begin, int64_t m_end) {
+  // Skinny products (n <= 64) stream A from memory at ~1 byte per 8-16 flops; fetching the next row
+  // tile into L2 while this one computes keeps that off the critical path.
+  const bool prefetch_a = A_CONTIG_K && g.n <= 64;
+  const int64_t lines_per_row = (g.k + 15) / 16;
   for (int64_t i0 = m_begin; i0 < m_end; i0 += kMR) {
     const int rows = int(std::min<int64_t>(kMR, m_end - i0));
+    if (prefetch_a && i0 + kMR < m_end) {
+      const int next_rows = int(std::min<int64_t>(kMR, m_end - i0 - kMR));
+      for (int i = 0; i < next_rows; ++i) {
+        const float* row = g.a + (i0 + kMR + i) * g.rs_a;
+        for (int64_t l = 0; l < lines_per_row; ++l)
+          _mm_prefetch(reinterpret_cast<const char*>(row + 16 * l), _MM_HINT_T1);
+      }
+    }
     for (int64_t j0 = 0; j0 < g.n; j0 += kNR) {
       const int nv = int(std::min<int64_t>(kNR, g.n - j0));
       const __mmask16 m0 = lane_mask(nv), m1 = lane_mask(nv - 16);
