@@ -31,7 +31,7 @@ GemmBlockSizes apply_override(GemmBlockSizes bs) {
 GemmBlockSizes sgemm_block_sizes(Isa isa) {
   switch (isa) {
     //                                      mr  nr   kc   mc    nc
-    case Isa::avx512: return apply_override({12, 32, 256, 480, 3072});
+    case Isa::avx512: return apply_override({12, 32, 1024, 120, 1536});
     case Isa::avx2: return apply_override({6, 16, 256, 168, 4080});
     case Isa::scalar: return sgemm_portable_block_sizes();
   }

@@ -2,13 +2,16 @@
 // Block sizes of the packed GEMM, one row per ISA (BLIS keeps one such table per architecture in
 // config/<arch>/bli_cntx_init_<arch>.c).
 //
-// MR x NR is the register tile of the microkernel and is fixed by its code. The cache blocks follow
-// BLIS's rules for the loop order JC -> PC -> IC -> JR -> IR, on Zen 5 (L1d 48 KiB, L2 1 MiB per core,
-// L3 32 MiB shared):
-//   KC: the packed B micropanel KC x NR stays in L1 while the IR loop streams A micropanels past it
-//       (avx512: 256 x 32 x 4 B = 32 KiB, leaving 16 KiB for the 12 KiB A micropanel and C lines).
-//   MC: the packed A block MC x KC stays in L2 (avx512: 480 x 256 x 4 B = 480 KiB, half of L2).
-//   NC: the packed B panel KC x NC lives in L3, shared by the threads (avx512: 256 x 3072 x 4 B = 3 MiB).
+// MR x NR is the register tile of the microkernel and is fixed by its code. The cache blocks, for the
+// loop order JC -> PC -> IC -> JR -> IR, on Zen 5 (L1d 48 KiB, L2 1 MiB per core, L3 32 MiB shared):
+//   KC: how much of k one pass over C covers. Each pass reads and writes every C tile once, so a larger
+//       KC means fewer C round trips; measured at 1024^3 (bench/NOTES.md) KC 256 -> 1024 gains 10-14 %.
+//       BLIS would keep the KC x NR B micropanel in L1 (KC 256 = 32 KiB); at KC = 1024 it is 128 KiB
+//       and lives in L2, which is fine here: the kernel needs 128 B of B per 12-cycle k step, a small
+//       fraction of the L2 -> L1 bandwidth (64 B/cycle).
+//   MC: the packed A block MC x KC stays in L2 next to that micropanel (avx512: 120 x 1024 x 4 B =
+//       480 KiB + 128 KiB).
+//   NC: the packed B panel KC x NC lives in L3, shared by the threads (avx512: 1024 x 1536 x 4 B = 6 MiB).
 // MC is a multiple of MR and NC a multiple of NR, so the threads' tiles line up with one global grid.
 #include <cstdint>
 
