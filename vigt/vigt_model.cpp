@@ -35,19 +35,50 @@ Tensor ViGT::pad_sequences(const std::vector<Tensor>& seqs, Tensor* key_padding_
   return stack(rows, 0);                                          // [B, Lmax, E]
 }
 
+CameraSet CameraSet::from_stacked(const Tensor& images, int64_t front_index) {
+  if (images.dim() != 4) throw std::invalid_argument("CameraSet::from_stacked: expected [C, 3, H, W], got " + shape_str(images.shape()));
+  CameraSet s;
+  for (int64_t c = 0; c < images.size(0); ++c) s.images.push_back(select(images, 0, c));
+  s.front_index = front_index;
+  return s;
+}
+
 Tensor ViGT::encode(const std::vector<CameraSet>& batch, EncodeTrace* trace) const {
   if (batch.empty()) throw std::invalid_argument("ViGT::encode: empty batch");
   const int64_t n_layers = int64_t(config.intermediate_layers.size()), E = config.backbone.embed_dim;
-  // Per tapped layer, per sample: that sample's cameras' tokens in one sequence [C*L, E].
+  // Per tapped layer, per sample: that sample's cameras' tokens in one sequence [sum L_c, E].
   std::vector<std::vector<Tensor>> per_layer(n_layers);
   for (const CameraSet& s : batch) {
-    if (s.images.dim() != 4 || s.images.size(1) != 3)
-      throw std::invalid_argument("ViGT::encode: images must be [cameras, 3, H, W], got " + shape_str(s.images.shape()));
-    if (s.front_index >= s.images.size(0)) throw std::invalid_argument("ViGT::encode: front_index out of range");
-    if (trace) trace->tokens_in.push_back(cam_encoder->prepare_tokens(s.images, s.front_index));
-    CameraTaps taps = cam_encoder->forward(s.images, s.front_index);            // per layer [C, L, E]
-    for (int64_t l = 0; l < n_layers; ++l) per_layer[l].push_back(reshape(taps.layers[l], {-1, E}));  // [C*L, E]
+    const int64_t C = int64_t(s.images.size());
+    if (C == 0) throw std::invalid_argument("ViGT::encode: a sample without cameras");
+    if (s.front_index >= C) throw std::invalid_argument("ViGT::encode: front_index out of range");
+    for (const Tensor& im : s.images)
+      if (im.dim() != 3 || im.size(0) != 3) throw std::invalid_argument("ViGT::encode: each image must be [3, H, W], got " + shape_str(im.shape()));
+    // Cameras of one size run through the ViT together (each still its own sequence).
+    std::vector<std::vector<int64_t>> groups;
+    for (int64_t c = 0; c < C; ++c) {
+      bool placed = false;
+      for (auto& g : groups)
+        if (s.images[g[0]].shape() == s.images[c].shape()) { g.push_back(c); placed = true; break; }
+      if (!placed) groups.push_back({c});
+    }
+    std::vector<std::vector<Tensor>> cam_tokens(n_layers, std::vector<Tensor>(C));  // [layer][camera] -> [L_c, E]
+    for (const auto& g : groups) {
+      std::vector<Tensor> imgs;
+      int64_t front = -1;
+      for (size_t k = 0; k < g.size(); ++k) {
+        imgs.push_back(s.images[g[k]]);
+        if (g[k] == s.front_index) front = int64_t(k);
+      }
+      Tensor stacked = stack(imgs, 0);                                            // [C_g, 3, H, W]
+      if (trace) trace->tokens_in.push_back(cam_encoder->prepare_tokens(stacked, front));
+      CameraTaps taps = cam_encoder->forward(stacked, front);                     // per layer [C_g, L, E]
+      for (int64_t l = 0; l < n_layers; ++l)
+        for (size_t k = 0; k < g.size(); ++k) cam_tokens[l][g[k]] = select(taps.layers[l], 0, int64_t(k));  // [L, E]
+    }
+    for (int64_t l = 0; l < n_layers; ++l) per_layer[l].push_back(C == 1 ? cam_tokens[l][0] : concat(cam_tokens[l], 0));  // [sum L_c, E]
   }
+  (void)E;
   std::vector<Tensor> bev_tokens;
   for (int64_t l = 0; l < n_layers; ++l) {
     Tensor mask;

@@ -19,16 +19,18 @@
 
 namespace vigt::model {
 
-// One sample's cameras: images [C, 3, H, W] normalised (one size per sample; samples may differ
-// in camera count and size), front_index the front camera (-1 if none).
+// One sample's cameras: each image [3, H, W] normalised; cameras may differ in size (AV2's front
+// camera is portrait) and samples in camera count. front_index: the front camera (-1 if none).
 struct CameraSet {
-  Tensor images;
+  std::vector<Tensor> images;
   int64_t front_index = -1;
+  // From a stack [C, 3, H, W] of same-size images.
+  static CameraSet from_stacked(const Tensor& images, int64_t front_index);
 };
 
 // Intermediate tensors of encode(), for parity tests and attention maps.
 struct EncodeTrace {
-  std::vector<Tensor> tokens_in;   // per sample [C, L, E]
+  std::vector<Tensor> tokens_in;   // per sample and camera-size group [C_group, L, E]
   std::vector<Tensor> kv;          // per tapped layer [B, Lmax, E]
   Tensor key_padding_mask;         // [B, Lmax] u8, 1 = padding (undefined when no padding)
   std::vector<Tensor> bev_tokens;  // per projector [B, Q, E]

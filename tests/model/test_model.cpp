@@ -71,8 +71,8 @@ TEST_CASE("model/padding masks every padded key (not one too few)") {
   Generator gen(11);
   Tensor a = normal({3, 3, 28, 56}, 0, 1, DType::f32, gen), b = normal({1, 3, 28, 56}, 0, 1, DType::f32, gen);
   EncodeTrace trace;
-  Tensor both = m.encode({CameraSet{a, 1}, CameraSet{b, 0}}, &trace);
-  Tensor alone = m.encode({CameraSet{b, 0}});
+  Tensor both = m.encode({CameraSet::from_stacked(a, 1), CameraSet::from_stacked(b, 0)}, &trace);
+  Tensor alone = m.encode({CameraSet::from_stacked(b, 0)});
   REQUIRE(trace.key_padding_mask.defined());
   const auto mask = to_vector(trace.key_padding_mask);
   const int64_t L = 1 + 2 * 4;  // tokens per camera at 28 x 56
@@ -82,4 +82,20 @@ TEST_CASE("model/padding masks every padded key (not one too few)") {
   for (size_t i = 0; i < x.size(); ++i) { err = std::max(err, std::abs(x[i] - y[i])); mx = std::max(mx, std::abs(y[i])); }
   // Same sums up to the masked (exactly zero-weighted) keys: only GEMM blocking may differ.
   CHECK(err <= 1e-5 * mx);
+}
+
+TEST_CASE("model/cameras of different sizes in one sample; camera order does not matter") {
+  ViGT m(ViGTConfig::from_file(config_path("micro")), 4);
+  NoGradGuard no_grad;
+  Generator gen(12);
+  Tensor wide = normal({3, 28, 56}, 0, 1, DType::f32, gen), tall = normal({3, 56, 28}, 0, 1, DType::f32, gen);
+  Tensor wide2 = normal({3, 28, 56}, 0, 1, DType::f32, gen);
+  Tensor a = m.encode({CameraSet{{wide, tall, wide2}, 0}});
+  Tensor b = m.encode({CameraSet{{tall, wide2, wide}, 2}});  // same cameras, same front camera
+  const auto x = to_vector(a), y = to_vector(b);
+  double err = 0, mx = 0;
+  for (size_t i = 0; i < x.size(); ++i) { err = std::max(err, std::abs(x[i] - y[i])); mx = std::max(mx, std::abs(y[i])); }
+  CHECK(err <= 1e-5 * mx);  // cross-attention ignores key order (up to summation order)
+  Tensor c = m.encode({CameraSet{{tall, wide2, wide}, 1}});  // another camera is the front one
+  CHECK(to_vector(c) != x);
 }

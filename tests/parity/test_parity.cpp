@@ -102,7 +102,7 @@ Run run_forward(const Fixture& f, bool with_image_grad) {
   r.queries = unsqueeze(clone(f.io.get("queries")), 0);                       // [1, 4096, 3]
   r.labels = cast(f.io.get("labels"), DType::f32);                            // [4096]
   const int64_t front = f.config_json["front_camera_idx"].get<int64_t>();
-  r.bev = r.model->encode({CameraSet{r.images, front}}, &r.trace);            // [1, 16, 32, 32]
+  r.bev = r.model->encode({CameraSet::from_stacked(r.images, front)}, &r.trace);            // [1, 16, 32, 32]
   r.logits = r.model->decode(r.bev, r.queries, &r.dtrace);                    // [1, 4096]
   r.loss = binary_cross_entropy_with_logits(select(r.logits, 0, 0), r.labels);
   return r;
