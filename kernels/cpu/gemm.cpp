@@ -77,24 +77,26 @@ bool use_direct(const GemmArgs<float>& g) {
   return g.n <= 64 || g.m * g.k <= 64 * 1024;
 }
 
-void sgemm_direct(GemmArgs<float> g, int threads) {
-  if (g.cs_b != 1) {  // B stored n x k: transpose it once into scratch (k x n), which is small here
-    float* bt = static_cast<float*>(
-        gemm_detail::thread_scratch(gemm_detail::Scratch::b_transposed, sizeof(float) * size_t(g.k * g.n)));
-    for (int64_t j = 0; j < g.n; ++j)
-      for (int64_t p = 0; p < g.k; ++p) bt[p * g.n + j] = g.b[p * g.rs_b + j * g.cs_b];
-    g.b = bt, g.rs_b = g.n, g.cs_b = 1;
+void sgemm_direct(const GemmArgs<float>& g, int threads) {
+  const float* b_panels = nullptr;
+  if (g.cs_b != 1) {  // B stored n x k: pack it (small here: k <= 512) instead of gathering in the kernel
+    const int64_t strips = (g.n + 31) / 32;
+    float* panels = static_cast<float*>(gemm_detail::thread_scratch(
+        gemm_detail::Scratch::b_transposed, sizeof(float) * size_t(strips * 32 * g.k + gemm_detail::kPackSlack)));
+    for (int64_t s = 0; s < strips; ++s)
+      gemm_detail::sgemm_pack_b_avx512(g, s * 32, std::min<int64_t>(32, g.n - s * 32), 0, g.k, panels + s * 32 * g.k);
+    b_panels = panels;
   }
   const int64_t tiles = (g.m + 11) / 12;
   if (threads <= 1 || tiles < 2) {
-    gemm_detail::sgemm_direct_avx512(g, 0, g.m);
+    gemm_detail::sgemm_direct_avx512(g, 0, g.m, b_panels);
     return;
   }
 #pragma omp parallel num_threads(threads)
   {
     const int rank = omp_get_thread_num(), team = omp_get_num_threads();
     const int64_t t0 = tiles * rank / team, t1 = tiles * (rank + 1) / team;
-    if (t1 > t0) gemm_detail::sgemm_direct_avx512(g, t0 * 12, std::min(g.m, t1 * 12));
+    if (t1 > t0) gemm_detail::sgemm_direct_avx512(g, t0 * 12, std::min(g.m, t1 * 12), b_panels);
   }
 }
 

@@ -61,11 +61,12 @@ void sgemm_ukernel_portable(int64_t k, const float* a, const float* b, float alp
 void dgemm_ukernel_portable(int64_t k, const double* a, const double* b, double alpha, double beta, double* c,
                             int64_t ldc, int m_valid, int n_valid);  // 4 x 4
 
-// Rows [m_begin, m_end) of C through the no-pack AVX-512 path: A is read in place through its strides
-// (any of them), B must have unit column stride (cs_b == 1) and k <= kDirectMaxK. Each element is one
-// FMA chain over the whole k, then alpha/beta applied once.
+// Rows [m_begin, m_end) of C through the no-pack AVX-512 path (k <= kDirectMaxK): A is read in place
+// through its strides (any of them). B is read in place when b_panels is null (needs cs_b == 1), else
+// from b_panels: all of op(B) packed by sgemm_pack_b_avx512 into ceil(n/32) panels of k x 32 (how a
+// transposed B is read without gathers). Each element is one FMA chain over the whole k, then alpha/beta.
 inline constexpr int64_t kDirectMaxK = 512;
-void sgemm_direct_avx512(const GemmArgs<float>& g, int64_t m_begin, int64_t m_end);
+void sgemm_direct_avx512(const GemmArgs<float>& g, int64_t m_begin, int64_t m_end, const float* b_panels);
 
 // The three teaching variants below the SIMD one (single-threaded).
 template <typename T>

@@ -203,8 +203,10 @@ namespace {
 
 // ROWS x (16*NV) tile at C(i0, j0). A_CONTIG_K: op(A) rows are contiguous in k (cs_a == 1); otherwise
 // columns are (rs_a == 1) or general strides.
+// B rows of the tile are at bp + p*ldb (the caller resolves whether B is read in place or from panels).
 template <int ROWS, int NV, bool A_CONTIG_K>
-void direct_tile(const GemmArgs<float>& g, int64_t i0, int64_t j0, __mmask16 m0, __mmask16 m1) {
+void direct_tile(const GemmArgs<float>& g, int64_t i0, int64_t j0, const float* bp, int64_t ldb, __mmask16 m0,
+                 __mmask16 m1) {
   __m512 acc[ROWS][NV];
 #pragma GCC unroll 12
   for (int i = 0; i < ROWS; ++i) {
@@ -214,8 +216,8 @@ void direct_tile(const GemmArgs<float>& g, int64_t i0, int64_t j0, __mmask16 m0,
   // Everything the loop needs in locals, and one explicit statement per accumulator: otherwise GCC
   // keeps acc in memory and stores all of it every iteration.
   const float* a = g.a + i0 * g.rs_a;
-  const float* b = g.b + j0;
-  const int64_t rs_a = g.rs_a, cs_a = g.cs_a, ldb = g.rs_b, k = g.k;
+  const float* b = bp;
+  const int64_t rs_a = g.rs_a, cs_a = g.cs_a, k = g.k;
   for (int64_t p = 0; p < k; ++p) {
     const __m512 b0 = _mm512_maskz_loadu_ps(m0, b);
     const __m512 b1 = NV == 2 ? _mm512_maskz_loadu_ps(m1, b + 16) : b0;
@@ -231,27 +233,28 @@ void direct_tile(const GemmArgs<float>& g, int64_t i0, int64_t j0, __mmask16 m0,
 }
 
 template <int NV, bool A_CONTIG_K>
-void direct_rows(const GemmArgs<float>& g, int rows, int64_t i0, int64_t j0, __mmask16 m0, __mmask16 m1) {
+void direct_rows(const GemmArgs<float>& g, int rows, int64_t i0, int64_t j0, const float* bp, int64_t ldb,
+                 __mmask16 m0, __mmask16 m1) {
   switch (rows) {
-    case 12: return direct_tile<12, NV, A_CONTIG_K>(g, i0, j0, m0, m1);
-    case 11: return direct_tile<11, NV, A_CONTIG_K>(g, i0, j0, m0, m1);
-    case 10: return direct_tile<10, NV, A_CONTIG_K>(g, i0, j0, m0, m1);
-    case 9: return direct_tile<9, NV, A_CONTIG_K>(g, i0, j0, m0, m1);
-    case 8: return direct_tile<8, NV, A_CONTIG_K>(g, i0, j0, m0, m1);
-    case 7: return direct_tile<7, NV, A_CONTIG_K>(g, i0, j0, m0, m1);
-    case 6: return direct_tile<6, NV, A_CONTIG_K>(g, i0, j0, m0, m1);
-    case 5: return direct_tile<5, NV, A_CONTIG_K>(g, i0, j0, m0, m1);
-    case 4: return direct_tile<4, NV, A_CONTIG_K>(g, i0, j0, m0, m1);
-    case 3: return direct_tile<3, NV, A_CONTIG_K>(g, i0, j0, m0, m1);
-    case 2: return direct_tile<2, NV, A_CONTIG_K>(g, i0, j0, m0, m1);
-    default: return direct_tile<1, NV, A_CONTIG_K>(g, i0, j0, m0, m1);
+    case 12: return direct_tile<12, NV, A_CONTIG_K>(g, i0, j0, bp, ldb, m0, m1);
+    case 11: return direct_tile<11, NV, A_CONTIG_K>(g, i0, j0, bp, ldb, m0, m1);
+    case 10: return direct_tile<10, NV, A_CONTIG_K>(g, i0, j0, bp, ldb, m0, m1);
+    case 9: return direct_tile<9, NV, A_CONTIG_K>(g, i0, j0, bp, ldb, m0, m1);
+    case 8: return direct_tile<8, NV, A_CONTIG_K>(g, i0, j0, bp, ldb, m0, m1);
+    case 7: return direct_tile<7, NV, A_CONTIG_K>(g, i0, j0, bp, ldb, m0, m1);
+    case 6: return direct_tile<6, NV, A_CONTIG_K>(g, i0, j0, bp, ldb, m0, m1);
+    case 5: return direct_tile<5, NV, A_CONTIG_K>(g, i0, j0, bp, ldb, m0, m1);
+    case 4: return direct_tile<4, NV, A_CONTIG_K>(g, i0, j0, bp, ldb, m0, m1);
+    case 3: return direct_tile<3, NV, A_CONTIG_K>(g, i0, j0, bp, ldb, m0, m1);
+    case 2: return direct_tile<2, NV, A_CONTIG_K>(g, i0, j0, bp, ldb, m0, m1);
+    default: return direct_tile<1, NV, A_CONTIG_K>(g, i0, j0, bp, ldb, m0, m1);
   }
 }
 
 // Row tiles outer, column strips inner: the 12 x k strip of A is read from memory once and then from L1
 // for the remaining strips, while B (k x n, at most kDirectMaxK x ... small here) stays in L1/L2.
 template <bool A_CONTIG_K>
-void direct_range(const GemmArgs<float>& g, int64_t m_begin, int64_t m_end) {
+void direct_range(const GemmArgs<float>& g, int64_t m_begin, int64_t m_end, const float* b_panels) {
   // Skinny products (n <= 64) stream A from memory at ~1 byte per 8-16 flops; fetching the next row
   // tile into L2 while this one computes keeps that off the critical path.
   const bool prefetch_a = A_CONTIG_K && g.n <= 64;
@@ -269,21 +272,23 @@ void direct_range(const GemmArgs<float>& g, int64_t m_begin, int64_t m_end) {
     for (int64_t j0 = 0; j0 < g.n; j0 += kNR) {
       const int nv = int(std::min<int64_t>(kNR, g.n - j0));
       const __mmask16 m0 = lane_mask(nv), m1 = lane_mask(nv - 16);
+      const float* bp = b_panels ? b_panels + j0 * g.k : g.b + j0;
+      const int64_t ldb = b_panels ? kNR : g.rs_b;
       if (nv > 16)
-        direct_rows<2, A_CONTIG_K>(g, rows, i0, j0, m0, m1);
+        direct_rows<2, A_CONTIG_K>(g, rows, i0, j0, bp, ldb, m0, m1);
       else
-        direct_rows<1, A_CONTIG_K>(g, rows, i0, j0, m0, m1);
+        direct_rows<1, A_CONTIG_K>(g, rows, i0, j0, bp, ldb, m0, m1);
     }
   }
 }
 
 }  // namespace
 
-void sgemm_direct_avx512(const GemmArgs<float>& g, int64_t m_begin, int64_t m_end) {
+void sgemm_direct_avx512(const GemmArgs<float>& g, int64_t m_begin, int64_t m_end, const float* b_panels) {
   if (g.cs_a == 1)
-    direct_range<true>(g, m_begin, m_end);
+    direct_range<true>(g, m_begin, m_end, b_panels);
   else
-    direct_range<false>(g, m_begin, m_end);
+    direct_range<false>(g, m_begin, m_end, b_panels);
 }
 
 }  // namespace vigt::cpu::gemm_detail
