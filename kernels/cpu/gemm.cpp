@@ -141,8 +141,9 @@ void dgemm_run(const GemmArgs<double>& g) {
   if (g.m == 0 || g.n == 0) return;
   if (g.k == 0 || g.alpha == 0.0) return scale_c(g);
   gemm_detail::PackedKernel<double> pk;
-  pk.kernel = gemm_detail::dgemm_ukernel_portable;
-  pk.bs = dgemm_block_sizes();
+  const Isa isa = active_isa();
+  pk.kernel = isa == Isa::avx512 ? gemm_detail::dgemm_ukernel_avx512 : gemm_detail::dgemm_ukernel_portable;
+  pk.bs = dgemm_block_sizes(isa);
   gemm_detail::gemm_packed(g, pk, gemm_threads(g.m, g.n, g.k));
 }
 

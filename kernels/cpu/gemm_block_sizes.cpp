@@ -43,6 +43,13 @@ GemmBlockSizes sgemm_portable_block_sizes() { return apply_override({4, 8, 256, 
 // 4 x 4 doubles: B micropanel 256 x 4 x 8 B = 8 KiB, A block 128 x 256 x 8 B = 256 KiB.
 GemmBlockSizes dgemm_block_sizes() { return apply_override({4, 4, 256, 128, 4096}); }
 
+// AVX-512 12 x 16 doubles: same byte footprints as the float table (KC halved: 512 x 16 x 8 B = 64 KiB
+// B micropanel, A block 120 x 512 x 8 B = 480 KiB in L2).
+GemmBlockSizes dgemm_block_sizes(Isa isa) {
+  if (isa == Isa::avx512) return apply_override({12, 16, 512, 120, 1536});
+  return dgemm_block_sizes();
+}
+
 GemmBlockSizeOverride::GemmBlockSizeOverride(int64_t kc, int64_t mc, int64_t nc) {
   if (kc < 1 || mc < 1 || nc < 1)
     throw std::invalid_argument("kernels/cpu/gemm_block_sizes.cpp: GemmBlockSizeOverride needs positive sizes");

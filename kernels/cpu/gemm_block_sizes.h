@@ -29,7 +29,8 @@ struct GemmBlockSizes {
 GemmBlockSizes sgemm_block_sizes(Isa isa);
 // The portable (packed variant) microkernel's sizes for float and for double.
 GemmBlockSizes sgemm_portable_block_sizes();
-GemmBlockSizes dgemm_block_sizes();
+GemmBlockSizes dgemm_block_sizes();          // portable 4 x 4 kernel
+GemmBlockSizes dgemm_block_sizes(Isa isa);   // the kernel dgemm uses for `isa`
 
 // Tests only: replaces KC, MC and NC of every table while alive, so that small matrices cross every
 // block boundary (MR and NR stay those of the kernels). Not thread-safe; never used by the library.

@@ -54,6 +54,8 @@ void sgemm_ukernel_avx512(int64_t k, const float* a, const float* b, float alpha
 inline constexpr int64_t kPackSlack = 16;
 void sgemm_pack_a_avx512(const GemmArgs<float>& g, int64_t r0, int64_t rv, int64_t p0, int64_t kc, float* dst);
 void sgemm_pack_b_avx512(const GemmArgs<float>& g, int64_t r0, int64_t rv, int64_t p0, int64_t kc, float* dst);
+void dgemm_ukernel_avx512(int64_t k, const double* a, const double* b, double alpha, double beta, double* c,
+                          int64_t ldc, int m_valid, int n_valid);  // 12 x 16
 void sgemm_ukernel_avx2(int64_t k, const float* a, const float* b, float alpha, float beta, float* c,
                         int64_t ldc, int m_valid, int n_valid);  // 6 x 16
 void sgemm_ukernel_portable(int64_t k, const float* a, const float* b, float alpha, float beta, float* c,

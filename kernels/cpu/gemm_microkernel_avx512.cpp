@@ -102,6 +102,50 @@ void sgemm_ukernel_avx512(int64_t k, const float* a, const float* b, float alpha
   store_tile<kMR, 2>(acc, alpha, beta, c, ldc, m_valid, lane_mask(n_valid), lane_mask(n_valid - 16));
 }
 
+// Double-precision 12 x 16 packed microkernel (8 doubles per zmm; same register budget and reasoning as
+// the float one). a: k x 12, b: k x 16; arguments as MicroKernel in gemm_internal.h. Edge tiles use
+// masked stores; full tiles plain ones.
+void dgemm_ukernel_avx512(int64_t k, const double* a, const double* b, double alpha, double beta, double* c,
+                          int64_t ldc, int m_valid, int n_valid) {
+  constexpr int kRows = 12, kCols = 16;
+  for (int i = 0; i < m_valid; ++i) {
+    _mm_prefetch(reinterpret_cast<const char*>(c + i * ldc), _MM_HINT_T1);
+    _mm_prefetch(reinterpret_cast<const char*>(c + i * ldc + 8), _MM_HINT_T1);
+  }
+  __m512d acc[kRows][2];
+#pragma GCC unroll 12
+  for (int i = 0; i < kRows; ++i) acc[i][0] = acc[i][1] = _mm512_setzero_pd();
+  for (int64_t p = 0; p < k; ++p) {
+    const __m512d b0 = _mm512_load_pd(b + p * kCols);
+    const __m512d b1 = _mm512_load_pd(b + p * kCols + 8);
+#pragma GCC unroll 12
+    for (int i = 0; i < kRows; ++i) {
+      const __m512d ai = _mm512_set1_pd(a[p * kRows + i]);
+      acc[i][0] = _mm512_fmadd_pd(ai, b0, acc[i][0]);
+      acc[i][1] = _mm512_fmadd_pd(ai, b1, acc[i][1]);
+    }
+  }
+  const __m512d va = _mm512_set1_pd(alpha), vb = _mm512_set1_pd(beta);
+  const __mmask8 masks[2] = {
+      __mmask8(n_valid >= 8 ? 0xFF : (1u << std::max(0, n_valid)) - 1u),
+      __mmask8(n_valid >= 16 ? 0xFF : n_valid <= 8 ? 0u : (1u << (n_valid - 8)) - 1u)};
+#pragma GCC unroll 12
+  for (int i = 0; i < kRows; ++i) {
+    if (i >= m_valid) break;
+#pragma GCC unroll 2
+    for (int v = 0; v < 2; ++v) {
+      double* p = c + i * ldc + 8 * v;
+      const __m512d scaled = _mm512_mul_pd(va, acc[i][v]);
+      if (masks[v] == 0xFF) {
+        _mm512_storeu_pd(p, beta == 0.0 ? scaled : _mm512_fmadd_pd(vb, _mm512_loadu_pd(p), scaled));
+      } else {
+        const __m512d out = beta == 0.0 ? scaled : _mm512_fmadd_pd(vb, _mm512_maskz_loadu_pd(masks[v], p), scaled);
+        _mm512_mask_storeu_pd(p, masks[v], out);
+      }
+    }
+  }
+}
+
 // ---------------------------------------------------------------------------------------------
 // Packing. The transposing cases (A stored m x k, B stored n x k) read 16 source rows x 16 k as 16
 // vectors and transpose them in registers (3 shuffle stages, 64 shuffles per 256 floats) instead of

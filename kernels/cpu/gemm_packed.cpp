@@ -127,7 +127,7 @@ void pack_b_panel(const GemmArgs<T>& g, int64_t j0, int64_t nv, int64_t p0, int6
 template <typename T>
 PackPanel<T> pack_a_for(int mr) {
   switch (mr) {
-    case 4: return pack_a_panel<T, 4>;
+    case 4: return pack_a_panel<T, 4>;  // portable float/double kernels
     case 6: return pack_a_panel<T, 6>;
     case 12: return pack_a_panel<T, 12>;
   }

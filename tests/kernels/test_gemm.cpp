@@ -329,13 +329,14 @@ TEST_CASE("gemm/sgemm_batched and dgemm_batched with broadcast operands") {
         }
 }
 
-TEST_CASE("gemm/dgemm exact, all transposes, small blocks") {
-  std::mt19937 rng(3);
-  GemmBlockSizeOverride small(16, 24, 64);
+void run_exact_dgemm(const std::vector<Shape3>& shapes, uint32_t seed) {
+  std::mt19937 rng(seed);
+  for (Isa isa : available_isas())
   for (Trans ta : kTrans)
     for (Trans tb : kTrans)
-      for (const Shape3& s : small_block_shapes())
+      for (const Shape3& s : shapes)
         for (const AlphaBeta& ab : kAlphaBeta) {
+          IsaGuard guard(isa);
           Stored<double> a(ta == Trans::no ? s.m : s.k, ta == Trans::no ? s.k : s.m, 3);
           Stored<double> b(tb == Trans::no ? s.k : s.n, tb == Trans::no ? s.n : s.k, 1);
           Stored<double> c(s.m, s.n, 2);
@@ -347,8 +348,18 @@ TEST_CASE("gemm/dgemm exact, all transposes, small blocks") {
           bool ok = c.padding_intact();
           for (int64_t i = 0; i < s.m; ++i)
             for (int64_t j = 0; j < s.n; ++j) ok = ok && c.at(i, j) == want[size_t(i * s.n + j)];
-          CHECK_MESSAGE(ok, describe("dgemm", Isa::scalar, ta, tb, s, ab.alpha, ab.beta));
+          CHECK_MESSAGE(ok, describe("dgemm", isa, ta, tb, s, ab.alpha, ab.beta));
         }
+}
+
+TEST_CASE("gemm/dgemm exact, all ISAs x transposes, small blocks") {
+  GemmBlockSizeOverride small(16, 24, 64);
+  run_exact_dgemm(small_block_shapes(), 3);
+}
+
+TEST_CASE("gemm/dgemm exact at the real block sizes") {
+  // avx512 12x16 KC=512 MC=120 NC=1536; portable 4x4 KC=256 MC=128 NC=4096. |sums| <= 16*600 < 2^53.
+  run_exact_dgemm({{121, 17, 513}, {13, 1537, 3}, {5, 33, 600}}, 4);
 }
 
 TEST_CASE("gemm/degenerate sizes and alpha = 0") {
