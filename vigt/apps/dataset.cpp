@@ -1,0 +1,209 @@
+#include "vigt/apps/dataset.h"
+
+#include <algorithm>
+#include <filesystem>
+#include <fstream>
+#include <map>
+#include <nlohmann/json.hpp>
+#include <stdexcept>
+
+#include "autograd/ops/ops.h"
+#include "data/preprocess.h"
+#include "data/synth/sample.h"
+#include "tensor/random.h"
+
+namespace vigt::apps {
+
+namespace fs = std::filesystem;
+
+std::vector<int64_t> FrameSource::indices(const std::string& split) const {
+  std::vector<int64_t> out;
+  for (int64_t i = 0; i < size(); ++i)
+    if (info(i).split == split) out.push_back(i);
+  if (out.empty() && split == "train" && size() == 1) out.push_back(0);  // a single frame: overfit it
+  return out;
+}
+
+namespace {
+
+uint64_t mix(uint64_t a, uint64_t b) {
+  uint64_t x = a ^ (b + 0x9E3779B97F4A7C15ull + (a << 6) + (a >> 2));
+  x ^= x >> 30; x *= 0xBF58476D1CE4E5B9ull;
+  x ^= x >> 27; x *= 0x94D049BB133111EBull;
+  return x ^ (x >> 31);
+}
+
+class SynthSource final : public FrameSource {
+ public:
+  SynthSource(uint64_t seed, int64_t scenes, synth::SynthConfig config) : seed_(seed), scenes_(scenes), config_(config) {
+    config_.ground_truth = synth::SynthConfig::GroundTruth::never;  // training needs LiDAR, not voxels
+  }
+  int64_t size() const override { return scenes_; }
+  SampleInfo info(int64_t i) const override {
+    return {synth::scene_name(i), synth::family_name(synth::family_of(i)), synth::split_name(synth::split_of(i))};
+  }
+  data::Frame frame(int64_t i) const override { return synth::generate_sample(seed_, i, config_).frame; }
+
+ private:
+  uint64_t seed_;
+  int64_t scenes_;
+  synth::SynthConfig config_;
+};
+
+class FolderSource final : public FrameSource {
+ public:
+  explicit FolderSource(const fs::path& root) {
+    if (fs::exists(root / "calib.json")) {
+      dirs_.push_back(root);
+      infos_.push_back({root.filename().string(), "folder", "train"});
+      return;
+    }
+    std::map<std::string, SampleInfo> indexed;  // vigt-synth's scenes.json: family and split per scene
+    if (fs::exists(root / "scenes.json")) {
+      nlohmann::json j;
+      std::ifstream(root / "scenes.json") >> j;
+      for (const auto& s : j.at("scenes"))
+        indexed[s.at("name").get<std::string>()] = {s.at("name").get<std::string>(), s.value("family", "folder"), s.value("split", "train")};
+    }
+    std::vector<fs::path> found;
+    for (const auto& e : fs::directory_iterator(root))
+      if (e.is_directory() && fs::exists(e.path() / "calib.json")) found.push_back(e.path());
+    std::sort(found.begin(), found.end());
+    for (const auto& d : found) {
+      dirs_.push_back(d);
+      auto it = indexed.find(d.filename().string());
+      infos_.push_back(it != indexed.end() ? it->second : SampleInfo{d.filename().string(), "folder", "train"});
+    }
+    if (dirs_.empty()) throw std::runtime_error(root.string() + ": no frame here (no calib.json, and no subfolder with one)");
+  }
+  int64_t size() const override { return int64_t(dirs_.size()); }
+  SampleInfo info(int64_t i) const override { return infos_.at(size_t(i)); }
+  data::Frame frame(int64_t i) const override { return data::load_frame(dirs_.at(size_t(i))); }
+
+ private:
+  std::vector<fs::path> dirs_;
+  std::vector<SampleInfo> infos_;
+};
+
+}  // namespace
+
+std::unique_ptr<FrameSource> open_source(const std::string& spec) {
+  if (spec.rfind("synth:", 0) == 0) {
+    uint64_t seed = 0;
+    int64_t scenes = 64;
+    synth::SynthConfig config;
+    std::string rest = spec.substr(6);
+    size_t pos = 0;
+    while (pos < rest.size()) {
+      const size_t comma = rest.find(',', pos);
+      const std::string item = rest.substr(pos, comma == std::string::npos ? std::string::npos : comma - pos);
+      pos = comma == std::string::npos ? rest.size() : comma + 1;
+      const size_t eq = item.find('=');
+      if (eq == std::string::npos) throw std::invalid_argument("--data " + spec + ": expected key=value, got '" + item + "'");
+      const std::string key = item.substr(0, eq), value = item.substr(eq + 1);
+      try {
+        if (key == "seed") seed = std::stoull(value);
+        else if (key == "scenes") scenes = std::stoll(value);
+        else if (key == "res") config.image_short_side = std::stoi(value);
+        else throw std::invalid_argument("unknown key");
+      } catch (const std::exception&) {
+        throw std::invalid_argument("--data " + spec + ": bad or unknown setting '" + item + "' (keys: seed, scenes, res)");
+      }
+    }
+    if (scenes < 1) throw std::invalid_argument("--data " + spec + ": scenes must be >= 1");
+    config.validate();
+    return std::make_unique<SynthSource>(seed, scenes, config);
+  }
+  if (!fs::exists(spec)) throw std::runtime_error("--data " + spec + ": no such folder (use a folder of frames or synth:seed=S,scenes=N)");
+  return std::make_unique<FolderSource>(spec);
+}
+
+TrainSample make_sample(const data::Frame& frame, const SampleInfo& info, int64_t short_side, const TrainConfig& cfg,
+                        uint64_t seed, uint64_t key) {
+  TrainSample s;
+  s.info = info;
+  Generator gen(mix(seed, key));
+  data::ImagePreprocessor pre(short_side);
+  for (int64_t c = 0; c < int64_t(frame.cameras.size()); ++c) {
+    const bool is_front = c == frame.front_camera_idx;
+    // Camera dropout keeps the front camera: the model's only camera-identity signal.
+    if (!is_front && cfg.camera_dropout > 0 && gen.next_double() < cfg.camera_dropout) continue;
+    if (is_front) s.cameras.front_index = int64_t(s.cameras.images.size());
+    Tensor image = pre(frame.cameras[c].image);  // [3, H, W] normalised
+    if (cfg.zero_images) image = zeros(image.shape());
+    s.cameras.images.push_back(image);
+  }
+  data::QuerySet q = data::sample_queries(frame.points, frame.ray_origins, cfg.queries, seed, key, info.name);
+  s.queries = q.points;
+  s.labels = q.labels;
+  return s;
+}
+
+Batch collate(std::vector<TrainSample> samples) {
+  Batch b;
+  std::vector<Tensor> q, l;
+  for (auto& s : samples) {
+    b.cameras.push_back(std::move(s.cameras));
+    q.push_back(s.queries);
+    l.push_back(s.labels);
+    b.infos.push_back(s.info);
+  }
+  b.queries = stack(q, 0);
+  b.labels = stack(l, 0);
+  return b;
+}
+
+BatchLoader::BatchLoader(const FrameSource& source, int64_t short_side, const TrainConfig& cfg, uint64_t seed)
+    : source_(source), short_side_(short_side), cfg_(cfg), seed_(seed) {
+  std::map<std::string, std::vector<int64_t>> families;
+  for (int64_t i : source.indices("train")) families[source.info(i).family].push_back(i);
+  if (families.empty()) throw std::runtime_error("the data has no training samples");
+  for (auto& [name, idx] : families) {
+    family_names_.push_back(name);
+    by_family_.push_back(idx);
+  }
+}
+
+BatchLoader::~BatchLoader() {
+  if (prefetch_.valid()) prefetch_.wait();
+}
+
+Batch BatchLoader::make(int64_t step) const {
+  std::vector<TrainSample> samples;
+  for (int64_t b = 0; b < cfg_.batch_size * cfg_.grad_accum; ++b) {
+    const uint64_t key = uint64_t(step) * uint64_t(cfg_.batch_size * cfg_.grad_accum) + uint64_t(b);
+    const auto& family = by_family_[size_t(key % by_family_.size())];
+    const int64_t index = family[size_t(mix(seed_, key) % family.size())];
+    samples.push_back(make_sample(source_.frame(index), source_.info(index), short_side_, cfg_, seed_, key));
+  }
+  return collate(std::move(samples));
+}
+
+Batch BatchLoader::get(int64_t step) {
+  Batch batch;
+  if (prefetched_step_ == step && prefetch_.valid()) batch = prefetch_.get();
+  else {
+    if (prefetch_.valid()) prefetch_.wait();
+    batch = make(step);
+  }
+  prefetched_step_ = step + 1;
+  prefetch_ = std::async(std::launch::async, [this, next = step + 1] {
+    NoGradGuard no_grad;  // grad mode is per thread; data preparation records nothing anyway
+    return make(next);
+  });
+  return batch;
+}
+
+std::vector<TrainSample> validation_samples(const FrameSource& source, int64_t short_side, const TrainConfig& cfg,
+                                            uint64_t seed, int64_t count, const std::string& split) {
+  std::vector<int64_t> idx = source.indices(split);
+  if (idx.empty()) idx = source.indices("train");
+  std::vector<TrainSample> out;
+  TrainConfig val_cfg = cfg;
+  val_cfg.camera_dropout = 0.0;
+  for (int64_t k = 0; k < std::min<int64_t>(count, int64_t(idx.size())); ++k)
+    out.push_back(make_sample(source.frame(idx[k]), source.info(idx[k]), short_side, val_cfg, seed ^ 0x5EEDull, uint64_t(1) << 40 | uint64_t(k)));
+  return out;
+}
+
+}  // namespace vigt::apps

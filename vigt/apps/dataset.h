@@ -1,0 +1,86 @@
+#pragma once
+// Where training and evaluation get their samples: a synthetic stream ("synth:seed=S,scenes=N")
+// or a folder of frames in the nuScenes-style layout (one frame, or subfolders of frames, such as
+// what vigt-synth writes). Every sample is a pure function of (data spec, index), and every
+// training batch a pure function of (seed, step): that is what makes resume and determinism exact.
+#include <cstdint>
+#include <future>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "data/frame.h"
+#include "data/query_sampler.h"
+#include "vigt/apps/train_config.h"
+#include "vigt/vigt_model.h"
+
+namespace vigt::apps {
+
+struct SampleInfo {
+  std::string name;    // scene folder or synthetic scene name
+  std::string family;  // rig family ("nuscenes6", ..., or the folder's dataset name)
+  std::string split;   // "train", "val" or "heldout"
+};
+
+class FrameSource {
+ public:
+  virtual ~FrameSource() = default;
+  virtual int64_t size() const = 0;
+  virtual SampleInfo info(int64_t index) const = 0;
+  virtual data::Frame frame(int64_t index) const = 0;
+  // Indices of a split ("train" also lists frames of a single-frame folder, so it can be overfit).
+  std::vector<int64_t> indices(const std::string& split) const;
+};
+
+// "synth:seed=S,scenes=N[,res=R]" or a folder; throws naming the spec when it is neither.
+std::unique_ptr<FrameSource> open_source(const std::string& spec);
+
+// One training example: the cameras preprocessed for the network and the queries with labels.
+struct TrainSample {
+  model::CameraSet cameras;
+  Tensor queries;  // f32 [N, 3]
+  Tensor labels;   // f32 [N]
+  SampleInfo info;
+};
+
+struct Batch {
+  std::vector<model::CameraSet> cameras;
+  Tensor queries;  // [B, N, 3]
+  Tensor labels;   // [B, N]
+  std::vector<SampleInfo> infos;
+};
+
+// Preprocesses a frame (shortest side -> short_side, ImageNet normalisation), samples its queries
+// with (seed, key), optionally drops non-front cameras with probability `camera_dropout`, or zeroes
+// every image (the image-blind control).
+TrainSample make_sample(const data::Frame& frame, const SampleInfo& info, int64_t short_side, const TrainConfig& cfg,
+                        uint64_t seed, uint64_t key);
+Batch collate(std::vector<TrainSample> samples);
+
+// The training batches, balanced over rig families (step s, slot b draws family (s*B + b) mod F, then
+// a scene of that family), prepared one step ahead on a background thread.
+class BatchLoader {
+ public:
+  BatchLoader(const FrameSource& source, int64_t short_side, const TrainConfig& cfg, uint64_t seed);
+  ~BatchLoader();
+  Batch get(int64_t step);  // blocks until step's batch is ready; prefetches step + 1
+  Batch make(int64_t step) const;
+  const std::vector<std::string>& families() const { return family_names_; }
+
+ private:
+  const FrameSource& source_;
+  int64_t short_side_;
+  TrainConfig cfg_;
+  uint64_t seed_;
+  std::vector<std::string> family_names_;
+  std::vector<std::vector<int64_t>> by_family_;
+  int64_t prefetched_step_ = -1;
+  std::future<Batch> prefetch_;
+};
+
+// Fixed validation samples (the first `count` of the val split, or of train when there is no
+// val split), with queries keyed apart from training's.
+std::vector<TrainSample> validation_samples(const FrameSource& source, int64_t short_side, const TrainConfig& cfg,
+                                            uint64_t seed, int64_t count, const std::string& split = "val");
+
+}  // namespace vigt::apps
