@@ -45,7 +45,7 @@ void generate(benchmark::State& state) {
   }
   state.SetItemsProcessed(state.iterations());
 }
-BENCHMARK(generate)->Name("synth/generate/tiny")->Threads(1)->Threads(2)->UseRealTime()->Unit(benchmark::kMillisecond)->MinTime(2.0);
+BENCHMARK(generate)->Name("synth/generate/tiny")->Threads(1)->Threads(2)->Unit(benchmark::kMillisecond);
 
 #ifdef VIGT_BENCH_HAVE_QUERIES
 void generate_queries(benchmark::State& state) {
@@ -60,7 +60,7 @@ void generate_queries(benchmark::State& state) {
   }
   state.SetItemsProcessed(state.iterations());
 }
-BENCHMARK(generate_queries)->Name("synth/generate_queries/tiny")->Threads(1)->Threads(2)->UseRealTime()->Unit(benchmark::kMillisecond)->MinTime(2.0);
+BENCHMARK(generate_queries)->Name("synth/generate_queries/tiny")->Threads(1)->Threads(2)->Unit(benchmark::kMillisecond);
 #endif
 
 void generate_gt(benchmark::State& state) {
@@ -71,7 +71,7 @@ void generate_gt(benchmark::State& state) {
     benchmark::DoNotOptimize(s.gt->semantics.data());
   }
 }
-BENCHMARK(generate_gt)->Name("synth/generate_gt/tiny")->Threads(1)->UseRealTime()->Unit(benchmark::kMillisecond)->MinTime(2.0);
+BENCHMARK(generate_gt)->Name("synth/generate_gt/tiny")->Threads(1)->Unit(benchmark::kMillisecond);
 
 // Parts, on pre-built scenes of the same samples.
 void part(benchmark::State& state) {
@@ -105,7 +105,7 @@ void part(benchmark::State& state) {
     ++i;
   }
 }
-BENCHMARK(part)->Name("synth/part")->ArgName("scene_images_lidar_gt")->DenseRange(0, 3)->Unit(benchmark::kMillisecond)->MinTime(1.0);
+BENCHMARK(part)->Name("synth/part")->ArgName("scene_images_lidar_gt")->DenseRange(0, 3)->Unit(benchmark::kMillisecond);
 
 }  // namespace
 

@@ -10,7 +10,7 @@ double ego_ground_height(const Scene& sc, double x, double y) {
   // world xy by <= tan(tilt) dz, so with |grad h| < ~0.3 the iteration contracts by ~0.01 per step.
   const Mat3& R = sc.ego_to_world.R;
   double z = 0;
-  for (int it = 0; it < 4; ++it) {
+  for (int it = 0; it < 3; ++it) {
     const Vec3 w = sc.ego_to_world.apply({x, y, z});
     z += (sc.ground.height(w.x, w.y) - w.z) / R.m[2][2];
   }
@@ -45,6 +45,7 @@ OccupancyGT compute_occupancy(const RayCaster& caster, const Rig& rig, const std
     }
 
   // --- primitives: 2x2x2 sub-samples per voxel of each primitive's (ego-frame) bounding box
+  const double reach = 0.25 * v * std::sqrt(3.0) + 1e-9;
   for (const Primitive& p : sc.primitives) {
     Vec3 lo, hi;
     p.world_bounds(lo, hi);
@@ -61,8 +62,11 @@ OccupancyGT compute_occupancy(const RayCaster& caster, const Rig& rig, const std
       for (int iy = y0; iy <= y1; ++iy)
         for (int iz = z0; iz <= z1; ++iz) {
           const Vec3 c = spec.centre(ix, iy, iz);
-          bool inside = false;
-          for (int k = 0; k < 8 && !inside; ++k) {
+          // Boxes and cylinders: decide whole voxels from the centre when it is deeper than the
+          // sub-samples' reach (voxel/4 * sqrt(3)) inside or outside; same answer, ~10x fewer tests.
+          const int quick = p.classify(sc.ego_to_world.apply(c), reach);
+          bool inside = quick > 0;
+          for (int k = 0; k < 8 && !inside && quick == 0; ++k) {
             const Vec3 e{c.x + ((k & 1) ? 0.25 : -0.25) * v, c.y + ((k & 2) ? 0.25 : -0.25) * v, c.z + ((k & 4) ? 0.25 : -0.25) * v};
             inside = p.contains(sc.ego_to_world.apply(e));
           }
@@ -89,6 +93,10 @@ OccupancyGT compute_occupancy(const RayCaster& caster, const Rig& rig, const std
   struct CamGeo { Vec3 o; Mat3 ego_to_cam; const CameraModel* m; };
   std::vector<CamGeo> cams;
   for (const CameraModel& c : rig.cameras) cams.push_back({c.cam_to_ego.t, c.cam_to_ego.R.transposed(), &c});
+  // Every occupied voxel is a target, interior ones included: a walk towards an interior voxel
+  // stops at the surface like the others, but along its own line, and the free voxels and surface
+  // voxels it marks are part of the Occ3D definition (walking only to surface voxels was measured
+  // to miss ~1.5 % of the observed voxels while saving half of this step's time).
   for (int ix = 0; ix < spec.nx; ++ix)
     for (int iy = 0; iy < spec.ny; ++iy)
       for (int iz = 0; iz < spec.nz; ++iz) {

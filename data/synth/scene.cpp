@@ -25,6 +25,30 @@ bool Primitive::contains(const Vec3& p) const {
   return false;
 }
 
+int Primitive::classify(const Vec3& p, double m) const {
+  const Vec3 l = to_local(p);
+  switch (shape) {
+    case ShapeKind::box: {
+      const double ax = std::abs(l.x), ay = std::abs(l.y), az = std::abs(l.z);
+      if (ax > half.x + m || ay > half.y + m || az > half.z + m) return -1;
+      if (ax <= half.x - m && ay <= half.y - m && az <= half.z - m) return 1;
+      return 0;
+    }
+    case ShapeKind::cylinder_z:
+    case ShapeKind::cylinder_y: {
+      const bool vertical = shape == ShapeKind::cylinder_z;
+      const double r = std::sqrt(vertical ? l.x * l.x + l.y * l.y : l.x * l.x + l.z * l.z);
+      const double a = std::abs(vertical ? l.z : l.y), h = vertical ? half.z : half.y;
+      if (r > half.x + m || a > h + m) return -1;
+      if (r <= half.x - m && a <= h - m) return 1;
+      return 0;
+    }
+    case ShapeKind::ellipsoid:
+      return 0;
+  }
+  return 0;
+}
+
 void Primitive::world_bounds(Vec3& lo, Vec3& hi) const {
   // Local half extents of the bounding box in the primitive frame, then rotated about z.
   double ex = half.x, ey = half.y, ez = half.z;

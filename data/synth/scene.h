@@ -59,6 +59,9 @@ struct Primitive {
   Vec3 dir_to_local(const Vec3& d) const { return {cos_yaw * d.x + sin_yaw * d.y, -sin_yaw * d.x + cos_yaw * d.y, d.z}; }
   Vec3 dir_to_world(const Vec3& d) const { return {cos_yaw * d.x - sin_yaw * d.y, sin_yaw * d.x + cos_yaw * d.y, d.z}; }
   bool contains(const Vec3& world_point) const;
+  // +1 when every point within `margin` of world_point is inside, -1 when every such point is
+  // outside, 0 when undecided (near the surface, or an ellipsoid: not classified).
+  int classify(const Vec3& world_point, double margin) const;
   // Axis-aligned bounds in the world frame.
   void world_bounds(Vec3& lo, Vec3& hi) const;
 };
