@@ -41,9 +41,11 @@ LidarSweep simulate_lidar(const RayCaster& caster, const LidarModel& lidar, uint
   // Per-unit dropout rate p in [0.03, 0.08] (domain.md 5.6.3).
   Rng rng(mix64(sweep_key, 0xD209));
   const double p_drop = rng.uniform(0.03, 0.08);
-  // Weak returns: no return when rho |cos| / (r / r0)^2 < thr. With r0 = 30 m and thr = 0.004,
-  // asphalt (rho 0.08) seen at cos 0.2 survives to ~60 m, lane paint to the 70 m limit.
-  const double r0 = 30, thr = 0.004;
+  // Weak returns: no return when rho |cos| / (r / r0)^2 < thr. With r0 = 30 m and thr = 0.0015,
+  // the HDL-32E's -2.67 deg ring on asphalt (rho 0.08, cos 0.047, 39 m) still returns, the
+  // -1.33 deg ring (79 m) is beyond the range limit anyway, and grazing asphalt beyond ~45 m or
+  // dark tyres far away drop out.
+  const double r0 = 30, thr = 0.0015;
   const Vec3 o_ego = lidar.lidar_to_ego.t;
   const Vec3 o = sc.ego_to_world.apply(o_ego);
   const double jitter = deg2rad(0.02);
