@@ -87,7 +87,7 @@ std::string format_eta(double seconds) {
 int main(int argc, char** argv) {
   CLI::App app{"vigt-train: train ViGT from LiDAR rays"};
   std::string config_path, data_spec, out_dir, resume_dir, init_weights;
-  int64_t steps = -1, threads = 0;
+  int64_t steps = -1, threads = 0, stop_after = -1;
   uint64_t seed = 0;
   bool quiet = false;
   app.add_option("--config", config_path, "model + training config (configs/tiny.json)");
@@ -99,6 +99,7 @@ int main(int argc, char** argv) {
   app.add_option("--init-weights", init_weights, "start from these weights (safetensors, official key names)");
   app.add_option("--threads", threads, "OpenMP threads (default: all cores)");
   app.add_flag("--quiet", quiet, "no progress bar");
+  app.add_option("--stop-after", stop_after, "stop as if interrupted once this step is reached (checkpoint, exit 130)");
   CLI11_PARSE(app, argc, argv);
 
   try {
@@ -188,6 +189,10 @@ int main(int argc, char** argv) {
 
     // --- the loop ------------------------------------------------------------------------------------
     for (; step < tcfg.steps && !g_stop; ++step) {
+      if (step == stop_after) {
+        g_stop = true;
+        break;
+      }
       const auto t0 = std::chrono::steady_clock::now();
       Batch batch = loader.get(step);                                          // 1. load the batch
       const double lr = schedule.lr(step);

@@ -1,0 +1,114 @@
+// vigt-train end to end at micro size: the loss falls, the same seed repeats the same curve at
+// any thread count, an interrupted and resumed run equals the uninterrupted one bit for bit, and
+// the AdamW/schedule/clipping pieces it uses are tested in tests/nn.
+#include <doctest/doctest.h>
+
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <cstdlib>
+#include <filesystem>
+#include <fstream>
+#include <nlohmann/json.hpp>
+#include <string>
+#include <vector>
+
+#include "vigt/apps/checkpoint.h"
+
+namespace fs = std::filesystem;
+
+namespace {
+
+const std::string kData = "synth:seed=3,scenes=8";
+
+fs::path fresh_dir(const std::string& name) {
+  fs::path d = fs::temp_directory_path() / ("vigt_test_train_" + name + "_" + std::to_string(::getpid()));
+  fs::remove_all(d);
+  return d;
+}
+
+int run(const std::string& args) {
+  const std::string cmd = std::string(VIGT_TRAIN_BIN) + " --quiet " + args + " > /dev/null 2>&1";
+  return std::system(cmd.c_str());
+}
+
+std::string base_args(const fs::path& out, int steps, int threads) {
+  return "--config " + std::string(VIGT_CONFIGS_DIR) + "/micro.json --data " + kData + " --seed 5 --steps " + std::to_string(steps) +
+         " --threads " + std::to_string(threads) + " --out " + out.string();
+}
+
+// The metrics' loss and grad-norm columns, bit for bit (as JSON numbers round-trip doubles).
+std::vector<std::pair<double, double>> curve(const fs::path& dir) {
+  std::ifstream in(dir / "metrics.jsonl");
+  std::vector<std::pair<double, double>> out;
+  std::string line;
+  int64_t expect = 0;
+  while (std::getline(in, line)) {
+    auto j = nlohmann::json::parse(line);
+    REQUIRE(j.at("step").get<int64_t>() == expect++);
+    REQUIRE(j.contains("lr"));
+    out.emplace_back(j.at("loss").get<double>(), j.at("grad_norm").get<double>());
+  }
+  return out;
+}
+
+}  // namespace
+
+TEST_CASE("train/the loss falls on synthetic data (micro, 40 steps)") {
+  const fs::path d = fresh_dir("falls");
+  REQUIRE(run(base_args(d, 40, 2)) == 0);
+  const auto c = curve(d);
+  REQUIRE(c.size() == 40);
+  double first = 0, last = 0;
+  for (int i = 0; i < 5; ++i) first += c[i].first / 5;
+  for (int i = 35; i < 40; ++i) last += c[i].first / 5;
+  MESSAGE("mean loss of steps 0-4: " << first << ", of steps 35-39: " << last);
+  // BCE starts near log 2 = 0.693 on balanced labels; learning the free-space/surface structure
+  // of the rays must bring it clearly below (a 10 % drop is far outside the step-to-step noise
+  // of 1024 queries, about 0.02).
+  CHECK(last < 0.9 * first);
+  CHECK(fs::exists(d / "summary.json"));
+  CHECK(fs::exists(d / "best.safetensors"));
+  CHECK(vigt::apps::list_checkpoints(d).size() == 2);  // keep_last = 2
+  fs::remove_all(d);
+}
+
+TEST_CASE("train/same seed, same curve, at 1 and 2 threads") {
+  const fs::path a = fresh_dir("t1"), b = fresh_dir("t2");
+  REQUIRE(run(base_args(a, 6, 1)) == 0);
+  REQUIRE(run(base_args(b, 6, 2)) == 0);
+  const auto ca = curve(a), cb = curve(b);
+  REQUIRE(ca.size() == 6);
+  CHECK(ca == cb);
+  fs::remove_all(a);
+  fs::remove_all(b);
+}
+
+TEST_CASE("train/interrupted and resumed equals uninterrupted, bit for bit") {
+  const fs::path whole = fresh_dir("whole"), parts = fresh_dir("parts");
+  REQUIRE(run(base_args(whole, 12, 2)) == 0);
+  // Interrupted at step 5 (as Ctrl-C would: checkpoint, exit 130), then resumed.
+  REQUIRE(WEXITSTATUS(run(base_args(parts, 12, 2) + " --stop-after 5")) == 130);
+  REQUIRE(curve(parts).size() == 5);
+  REQUIRE(run("--resume " + parts.string() + " --steps 12 --threads 2") == 0);
+  const auto cw = curve(whole), cp = curve(parts);
+  REQUIRE(cw.size() == 12);
+  CHECK(cw == cp);
+  // The final weights agree too.
+  const auto mw = vigt::apps::read_checkpoint_meta(vigt::apps::checkpoint_path(whole, 12));
+  const auto mp = vigt::apps::read_checkpoint_meta(vigt::apps::checkpoint_path(parts, 12));
+  CHECK(mw.optimizer_steps == mp.optimizer_steps);
+  std::ifstream fa(vigt::apps::checkpoint_path(whole, 12), std::ios::binary), fb(vigt::apps::checkpoint_path(parts, 12), std::ios::binary);
+  std::string sa((std::istreambuf_iterator<char>(fa)), {}), sb((std::istreambuf_iterator<char>(fb)), {});
+  CHECK(sa == sb);  // same tensors, same metadata: byte-identical checkpoint files
+  fs::remove_all(whole);
+  fs::remove_all(parts);
+}
+
+TEST_CASE("train/clear errors for bad arguments") {
+  const fs::path d = fresh_dir("bad");
+  CHECK(run("--config /nonexistent.json --data " + kData + " --out " + d.string()) != 0);
+  CHECK(run("--config " + std::string(VIGT_CONFIGS_DIR) + "/micro.json --data synth:seed=1,scens=3 --out " + d.string()) != 0);
+  CHECK(run("--resume " + d.string()) != 0);  // nothing to resume
+  fs::remove_all(d);
+}
