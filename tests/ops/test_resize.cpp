@@ -173,7 +173,7 @@ std::vector<OpCase> bicubic_cases() {
                                  });
 }
 
-// Forward only: the harness's gradcheck and its noncontiguous gradient half are off.
+// Forward only: gradcheck off (the noncontiguous check then compares forwards only).
 // f32 tolerance: PyTorch computes the filter centre (i + 0.5) * in/out in f32, so it is off by up to
 // half an ulp, 6e-8 * in; each triangle weight moves by that over the support (>= 1) and the output,
 // a normalised sum of values in [-1, 1], by <= 2 * 6e-8 * in per axis. Two axes: 2.4e-7 * in, plus
@@ -215,7 +215,20 @@ void check_values(const std::vector<double>& got, const std::vector<double>& exp
 
 VIGT_OP_TEST("interpolate_bilinear", bilinear_cases)
 VIGT_OP_TEST("interpolate_bicubic", bicubic_cases)
-VIGT_OP_TEST("interpolate_bilinear_antialias", antialias_cases)
+// Forward only (as PyTorch's use here): forward and noncontiguous through the harness, and instead
+// of a gradcheck a check that asking for a gradient is refused rather than silently dropped.
+TEST_CASE("op/interpolate_bilinear_antialias/forward") {
+  for (const auto& c : antialias_cases()) { CAPTURE(c.name); vigt::test::check_forward(c); }
+}
+TEST_CASE("op/interpolate_bilinear_antialias/noncontiguous") {
+  for (const auto& c : antialias_cases()) { CAPTURE(c.name); vigt::test::check_noncontiguous(c); }
+}
+TEST_CASE("op/interpolate_bilinear_antialias/forward_only") {
+  Tensor x = uniform({1, 1, 8, 8}, -1, 1, DType::f64).set_requires_grad();
+  CHECK_THROWS_WITH_AS(interpolate_bilinear_antialias(x, {4, 4}), doctest::Contains("forward only"), std::logic_error);
+  NoGradGuard no_grad;  // under no-grad the same call is fine
+  CHECK(interpolate_bilinear_antialias(x, {4, 4}).shape() == Shape{1, 1, 4, 4});
+}
 
 TEST_CASE("op/interpolate_bilinear align_corners variants on a 1-D ramp (hand-computed)") {
   // A ramp x[k] = k makes the output equal to the (clamped) source coordinate, so these are the index rules.
@@ -266,10 +279,6 @@ TEST_CASE("op/interpolate_bilinear_antialias 8 -> 4 ramp (hand-computed)") {
   // i = 0 taps 0..2 weights [3, 3, 1]/7 -> 5/7; i = 3 taps 5..7 weights [1, 3, 3]/7 -> 44/7.
   const Tensor ramp = from_vector({0, 1, 2, 3, 4, 5, 6, 7}, {1, 1, 1, 8}, DType::f64);
   check_values(to_vector(interpolate_bilinear_antialias(ramp, {1, 4})), {5.0 / 7, 2.5, 4.5, 44.0 / 7}, 1e-14);
-  // Forward only: refuses a tensor that wants a gradient.
-  Tensor g = ramp.detach();
-  g.set_requires_grad(true);
-  CHECK_THROWS_AS(interpolate_bilinear_antialias(g, {1, 4}), std::logic_error);
 }
 
 TEST_CASE("op/interpolate rejects bad arguments") {
