@@ -3,11 +3,13 @@
 #include "autograd/engine.h"
 
 #include <atomic>
+#include <map>
 #include <queue>
 #include <unordered_map>
 #include <unordered_set>
 
 #include "autograd/grad_mode.h"
+#include "autograd/profile.h"
 #include "autograd/ops/elementwise.h"
 
 namespace vigt::autograd {
@@ -113,7 +115,14 @@ void backward(const Tensor& root, const Tensor& grad, bool retain_graph) {
     bool any_grad = false;
     for (const Tensor& g : grads_in) any_grad = any_grad || g.defined();
     // A node whose outputs got no gradient at all passes none on (its inputs' sums are unchanged).
-    std::vector<Tensor> grads_out = any_grad ? node->apply(std::move(grads_in)) : std::vector<Tensor>{};
+    std::vector<Tensor> grads_out;
+    if (any_grad) {
+      // The profile names a node by its op ("mul_backward"); its name() is built once per node.
+      static thread_local std::map<std::string, std::string> names;
+      const char* label = profile::enabled() ? names.emplace(node->name(), node->name()).first->second.c_str() : "";
+      profile::ProfileScope scope(label);
+      grads_out = node->apply(std::move(grads_in));
+    }
     if (!retain_graph && !dynamic_cast<AccumulateGrad*>(node.get())) {
       node->release_saved();
       node->released = true;

@@ -1,3 +1,4 @@
+#include "autograd/profile.h"
 #include "autograd/ops/attention.h"
 
 #include <cmath>
@@ -35,6 +36,7 @@ void check_inputs(const Tensor& q, const Tensor& k, const Tensor& v, const Tenso
 }  // namespace
 
 Tensor attention(const Tensor& q, const Tensor& k, const Tensor& v, const Tensor& key_padding_mask, std::optional<double> scale) {
+  profile::ProfileScope scope("attention");
   check_inputs(q, k, v, key_padding_mask);
   const int64_t batch = q.shape()[0], lk = k.shape()[2], d = q.shape()[3];
   const double s = scale ? *scale : 1.0 / std::sqrt(double(std::max<int64_t>(d, 1)));

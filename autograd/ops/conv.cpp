@@ -1,3 +1,4 @@
+#include "autograd/profile.h"
 #include "autograd/ops/conv.h"
 
 #include <string>
@@ -66,6 +67,7 @@ struct ConvBackward final : Node {
 }  // namespace
 
 Tensor conv2d(const Tensor& x, const Tensor& w, const Tensor& bias, std::array<int64_t, 2> stride, std::array<int64_t, 2> padding) {
+  profile::ProfileScope scope("conv2d", 2.0 * double(x.size(0)) * double(w.numel()) * double((x.size(2) + 2 * padding[0] - w.size(2)) / stride[0] + 1) * double((x.size(3) + 2 * padding[1] - w.size(3)) / stride[1] + 1));
   check_args("conv2d", x, w, bias, 1);
   const cpu::Conv2dGeometry g = geometry(w, stride, padding);
   int64_t ho, wo;
@@ -78,6 +80,7 @@ Tensor conv2d(const Tensor& x, const Tensor& w, const Tensor& bias, std::array<i
 
 Tensor conv_transpose2d(const Tensor& x, const Tensor& w, const Tensor& bias, std::array<int64_t, 2> stride, std::array<int64_t, 2> padding,
                         std::array<int64_t, 2> output_padding) {
+  profile::ProfileScope scope("conv_transpose2d", 2.0 * double(x.numel() / x.size(1)) * double(w.numel()));
   check_args("conv_transpose2d", x, w, bias, 0);
   const cpu::Conv2dGeometry g = geometry(w, stride, padding);
   for (int i = 0; i < 2; ++i)

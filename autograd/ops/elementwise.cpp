@@ -1,3 +1,4 @@
+#include "autograd/profile.h"
 #include "autograd/ops/elementwise.h"
 
 #include "autograd/engine.h"
@@ -36,6 +37,7 @@ struct UnaryBackward final : Node {
 };
 
 Tensor unary_op(UnaryOp op, const Tensor& x) {
+  profile::ProfileScope scope("elementwise");
   const char* name = cpu::unary_name(op);
   ops_detail::common_device(name, {&x});
   ops_detail::floating(name, x);
@@ -113,6 +115,7 @@ struct BinaryBackward final : Node {
 };
 
 Tensor binary_op(BinaryOp op, const Tensor& a, const Tensor& b) {
+  profile::ProfileScope scope("elementwise");
   const char* name = cpu::binary_name(op);
   ops_detail::common_device(name, {&a, &b});
   ops_detail::same_dtype(name, a, b);

@@ -1,3 +1,4 @@
+#include "autograd/profile.h"
 #include "autograd/ops/grid_sample.h"
 
 #include <string>
@@ -39,6 +40,7 @@ struct GridSampleBackward final : Node {
 }  // namespace
 
 Tensor grid_sample(const Tensor& x, const Tensor& grid, GridSamplePadding padding, bool align_corners) {
+  profile::ProfileScope scope("grid_sample");
   const char* op = "grid_sample";
   ops_detail::common_device(op, {&x, &grid});
   ops_detail::floating(op, x);

@@ -1,3 +1,4 @@
+#include "autograd/profile.h"
 #include "autograd/ops/index_ops.h"
 
 #include "autograd/engine.h"
@@ -114,6 +115,7 @@ void check_fits(const char* op, const Tensor& idx, const Tensor& t, int64_t dim,
 }  // namespace
 
 Tensor concat(const std::vector<Tensor>& tensors, int64_t dim_in) {
+  profile::ProfileScope scope("concat");
   if (tensors.empty()) throw std::invalid_argument("concat: no tensors given");
   const Tensor& first = tensors[0];
   if (first.dim() == 0) throw std::invalid_argument("concat: zero-dim tensors cannot be concatenated (use stack)");

@@ -5,6 +5,7 @@
 // strides (rs, cs) is the first kind when cs == 1 and the second when rs == 1, so transposed views
 // (k^T in attention, w^T in linear) and slices of packed buffers cost no copy. Batch dims are merged
 // where their strides allow (make_strided_plan) and the innermost run becomes one *_batched call.
+#include "autograd/profile.h"
 #include "autograd/ops/linalg.h"
 
 #include <array>
@@ -167,6 +168,7 @@ struct LinearBackward final : Node {
 }  // namespace
 
 Tensor matmul(const Tensor& a, const Tensor& b) {
+  profile::ProfileScope scope("matmul");
   check_matmul_inputs("matmul", a, b);
   if (a.dim() == 0 || b.dim() == 0)
     throw std::invalid_argument("matmul: both operands need at least one dim, got " + shape_str(a.shape()) + " and " + shape_str(b.shape()));
@@ -203,6 +205,7 @@ Tensor matmul(const Tensor& a, const Tensor& b) {
 }
 
 Tensor linear(const Tensor& x, const Tensor& w, const Tensor& b) {
+  profile::ProfileScope scope("linear", 2.0 * double(x.numel() / std::max<int64_t>(1, x.size(-1))) * double(w.size(0)) * double(w.size(1)));
   check_matmul_inputs("linear", x, w);
   if (w.dim() != 2) throw std::invalid_argument("linear: weight must be [out, in], got " + shape_str(w.shape()));
   if (x.dim() < 1 || x.shape().back() != w.shape()[1])

@@ -1,3 +1,4 @@
+#include "autograd/profile.h"
 #include "autograd/ops/loss.h"
 
 #include "autograd/engine.h"
@@ -32,6 +33,7 @@ struct BceWithLogitsBackward final : Node {
 }  // namespace
 
 Tensor binary_cross_entropy_with_logits(const Tensor& logits, const Tensor& targets, Reduction reduction) {
+  profile::ProfileScope scope("bce_with_logits");
   const char* op = "binary_cross_entropy_with_logits";
   ops_detail::common_device(op, {&logits, &targets});
   ops_detail::floating(op, logits);

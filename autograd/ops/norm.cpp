@@ -1,3 +1,4 @@
+#include "autograd/profile.h"
 #include "autograd/ops/norm.h"
 
 #include "autograd/engine.h"
@@ -36,6 +37,7 @@ struct LayerNormBackward final : Node {
 }  // namespace
 
 Tensor layer_norm(const Tensor& x, const Tensor& weight, const Tensor& bias, double eps) {
+  profile::ProfileScope scope("layer_norm");
   const char* op = "layer_norm";
   ops_detail::common_device(op, {&x, &weight, &bias});
   ops_detail::floating(op, x);

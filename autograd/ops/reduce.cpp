@@ -1,3 +1,4 @@
+#include "autograd/profile.h"
 #include "autograd/ops/reduce.h"
 
 #include "autograd/engine.h"
@@ -69,6 +70,7 @@ struct ExtremumBackward final : Node {
 };
 
 Tensor reduce_op(cpu::ReduceOp op, const Tensor& x, const std::vector<int64_t>& dims_in, bool keepdim, const char* name) {
+  profile::ProfileScope scope("reduce");
   ops_detail::common_device(name, {&x});
   ops_detail::floating(name, x);
   const std::vector<int64_t> dims = normalize_dims(x, dims_in, name);

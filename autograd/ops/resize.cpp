@@ -1,3 +1,4 @@
+#include "autograd/profile.h"
 #include "autograd/ops/resize.h"
 
 #include <optional>
@@ -51,6 +52,7 @@ struct ResizeBackward final : Node {
 };
 
 Tensor resize_op(ResizeMode mode, const Tensor& x, const ResizeAxis& ah, const ResizeAxis& aw) {
+  profile::ProfileScope scope("interpolate");
   Tensor out = empty({x.size(0), x.size(1), ah.out, aw.out}, x.dtype());
   cpu::resize_forward(mode, x, ah, aw, out);
   if (autograd::needs_grad({x})) autograd::record(std::make_shared<ResizeBackward>(mode, ah, aw), {x}, {out});
@@ -84,15 +86,25 @@ Tensor interpolate_bicubic_scale(const Tensor& x, std::array<double, 2> scale_fa
   return by_scale(ResizeMode::bicubic, x, scale_factor, align_corners);
 }
 
+// The antialiased resize is linear in x: its backward is the transposed filter (no saved tensors).
+struct AntialiasBackward final : autograd::Node {
+  std::string name() const override { return "interpolate_bilinear_antialias_backward"; }
+  std::vector<Tensor> apply(std::vector<Tensor> g) override {
+    Tensor gx = empty(input_shapes[0], g[0].dtype());
+    cpu::resize_bilinear_antialias_backward(g[0], gx);
+    return {gx};
+  }
+};
+
 Tensor interpolate_bilinear_antialias(const Tensor& x, std::array<int64_t, 2> size) {
+  profile::ProfileScope scope("interpolate_antialias");
   const char* op = "interpolate_bilinear_antialias";
   check_input(op, x);
-  if (autograd::needs_grad({x}))
-    throw std::logic_error(std::string(op) + ": forward only (no backward); call it on a tensor that does not require grad, or under NoGradGuard");
   size_axis(op, x.size(2), size[0], false);
   size_axis(op, x.size(3), size[1], false);
   Tensor out = empty({x.size(0), x.size(1), size[0], size[1]}, x.dtype());
   cpu::resize_bilinear_antialias_forward(x, size[0], size[1], out);
+  if (autograd::needs_grad({x})) autograd::record(std::make_shared<AntialiasBackward>(), {x}, {out});
   return out;
 }
 

@@ -21,8 +21,8 @@ Tensor interpolate_bilinear_scale(const Tensor& x, std::array<double, 2> scale_f
 Tensor interpolate_bicubic(const Tensor& x, std::array<int64_t, 2> size, bool align_corners);
 Tensor interpolate_bicubic_scale(const Tensor& x, std::array<double, 2> scale_factor, bool align_corners);
 
-// mode="bilinear", antialias=True, align_corners=False (the backbone's image resize). Forward only:
-// throws if x requires grad while grad mode is on, rather than silently cutting the graph.
+// mode="bilinear", antialias=True, align_corners=False (the backbone's image resize); gradient
+// w.r.t. x (the adjoint filter), so gradients reach the input images.
 Tensor interpolate_bilinear_antialias(const Tensor& x, std::array<int64_t, 2> size);
 
 }  // namespace vigt

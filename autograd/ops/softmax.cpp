@@ -1,3 +1,4 @@
+#include "autograd/profile.h"
 #include "autograd/ops/softmax.h"
 
 #include "autograd/engine.h"
@@ -29,6 +30,7 @@ struct SoftmaxBackward final : Node {
 };
 
 Tensor softmax_op(const Tensor& x, int64_t dim_in, bool log_form) {
+  profile::ProfileScope scope(log_form ? "log_softmax" : "softmax");
   const char* name = log_form ? "log_softmax" : "softmax";
   ops_detail::common_device(name, {&x});
   ops_detail::floating(name, x);

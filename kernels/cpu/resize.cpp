@@ -262,6 +262,48 @@ void aa_forward_typed(const Tensor& x, int64_t ho, int64_t wo, const Tensor& out
   }
 }
 
+// The adjoint of aa_forward_typed: forward is out = V (x W^T) per plane (the W pass first), so
+// grad_x = (V^T g) W. Each adjoint pass scatters one output row or column into the inputs its taps
+// read, serially in output order within a plane; planes run in parallel - no atomics, fixed order.
+template <typename T>
+void aa_backward_typed(const Tensor& g, int64_t h, int64_t w, const Tensor& grad_x) {
+  const int64_t n = g.size(0), c = g.size(1), ho = g.size(2), wo = g.size(3), planes = n * c;
+  Tensor gc = contiguous_copy(g);
+  Tensor rows_done = gc;  // [n, c, h, wo] after undoing the H pass
+  if (h != ho) {
+    const AaAxis<T> a = aa_axis<T>(h, ho);
+    rows_done = zeros({n, c, h, wo}, g.dtype());
+    const T* src = gc.data<T>();
+    T* dst = rows_done.data<T>();
+#pragma omp parallel for schedule(static) if (planes * h * wo >= kParallelElems && !omp_in_parallel())
+    for (int64_t p = 0; p < planes; ++p)
+      for (int64_t o = 0; o < ho; ++o) {
+        const T* wt = a.w.data() + o * a.max_taps;
+        const T* srow = src + (p * ho + o) * wo;
+        for (int64_t j = 0; j < a.count[size_t(o)]; ++j) {
+          T* drow = dst + (p * h + a.first[size_t(o)] + j) * wo;
+          for (int64_t col = 0; col < wo; ++col) drow[col] += wt[j] * srow[col];
+        }
+      }
+  }
+  Tensor result = rows_done;  // [n, c, h, w]
+  if (w != wo) {
+    const AaAxis<T> a = aa_axis<T>(w, wo);
+    result = zeros({n, c, h, w}, g.dtype());
+    const T* src = rows_done.data<T>();
+    T* dst = result.data<T>();
+#pragma omp parallel for schedule(static) if (planes * h * w >= kParallelElems && !omp_in_parallel())
+    for (int64_t r = 0; r < planes * h; ++r)
+      for (int64_t o = 0; o < wo; ++o) {
+        const T* wt = a.w.data() + o * a.max_taps;
+        const T v = src[r * wo + o];
+        T* drow = dst + r * w + a.first[size_t(o)];
+        for (int64_t j = 0; j < a.count[size_t(o)]; ++j) drow[j] += wt[j] * v;
+      }
+  }
+  copy_into(grad_x, result);
+}
+
 }  // namespace
 
 int64_t resize_output_size(int64_t in, double scale_factor) {
@@ -296,6 +338,14 @@ void resize_bilinear_antialias_forward(const Tensor& x, int64_t out_h, int64_t o
                                 shape_str(x.shape()) + " -> " + std::to_string(out_h) + "x" + std::to_string(out_w));
   check_4d(out, {x.size(0), x.size(1), out_h, out_w}, "antialiased resize output", true);
   VIGT_DISPATCH_FLOATING(x.dtype(), "interpolate_bilinear_antialias", [&] { aa_forward_typed<scalar_t>(x, out_h, out_w, out); });
+}
+
+void resize_bilinear_antialias_backward(const Tensor& grad_out, const Tensor& grad_x) {
+  if (grad_out.dim() != 4 || grad_x.dim() != 4 || grad_out.size(0) != grad_x.size(0) || grad_out.size(1) != grad_x.size(1))
+    throw std::invalid_argument("kernels/cpu/resize.cpp: antialiased bilinear backward: grad_out " + shape_str(grad_out.shape()) +
+                                " does not match grad_x " + shape_str(grad_x.shape()));
+  VIGT_DISPATCH_FLOATING(grad_x.dtype(), "interpolate_bilinear_antialias_backward",
+                         [&] { aa_backward_typed<scalar_t>(grad_out, grad_x.size(2), grad_x.size(3), grad_x); });
 }
 
 }  // namespace vigt::cpu

@@ -46,5 +46,7 @@ void resize_backward(ResizeMode mode, const Tensor& grad_out, const ResizeAxis& 
 // through an intermediate [N, C, H, Wo] buffer, as upsample_bilinear2d_aa on the CPU. An axis whose
 // size does not change is skipped. Forward only.
 void resize_bilinear_antialias_forward(const Tensor& x, int64_t out_h, int64_t out_w, const Tensor& out);
+// The adjoint: grad_x [N, C, H, W] (written) from grad_out [N, C, out_h, out_w] (any strides).
+void resize_bilinear_antialias_backward(const Tensor& grad_out, const Tensor& grad_x);
 
 }  // namespace vigt::cpu

@@ -215,20 +215,9 @@ void check_values(const std::vector<double>& got, const std::vector<double>& exp
 
 VIGT_OP_TEST("interpolate_bilinear", bilinear_cases)
 VIGT_OP_TEST("interpolate_bicubic", bicubic_cases)
-// Forward only (as PyTorch's use here): forward and noncontiguous through the harness, and instead
-// of a gradcheck a check that asking for a gradient is refused rather than silently dropped.
-TEST_CASE("op/interpolate_bilinear_antialias/forward") {
-  for (const auto& c : antialias_cases()) { CAPTURE(c.name); vigt::test::check_forward(c); }
-}
-TEST_CASE("op/interpolate_bilinear_antialias/noncontiguous") {
-  for (const auto& c : antialias_cases()) { CAPTURE(c.name); vigt::test::check_noncontiguous(c); }
-}
-TEST_CASE("op/interpolate_bilinear_antialias/forward_only") {
-  Tensor x = uniform({1, 1, 8, 8}, -1, 1, DType::f64).set_requires_grad();
-  CHECK_THROWS_WITH_AS(interpolate_bilinear_antialias(x, {4, 4}), doctest::Contains("forward only"), std::logic_error);
-  NoGradGuard no_grad;  // under no-grad the same call is fine
-  CHECK(interpolate_bilinear_antialias(x, {4, 4}).shape() == Shape{1, 1, 4, 4});
-}
+// The backbone's image resize, differentiable (the official fixture has the gradient w.r.t. the
+// input images, which flows through it): forward, gradcheck and noncontiguous through the harness.
+VIGT_OP_TEST("interpolate_bilinear_antialias", antialias_cases)
 
 TEST_CASE("op/interpolate_bilinear align_corners variants on a 1-D ramp (hand-computed)") {
   // A ramp x[k] = k makes the output equal to the (clamped) source coordinate, so these are the index rules.

@@ -130,7 +130,7 @@ TEST_CASE("parity/forward: every activation within the noise floor") {
 
 TEST_CASE("parity/backward: the gradient of every parameter and of the images") {
   Fixture f;
-  Run r = run_forward(f, std::getenv("VIGT_PARITY_NO_IMAGE_GRAD") == nullptr);
+  Run r = run_forward(f, true);
   backward(r.loss);
   // Gradients are compared by relative L2 against 10x their noise floor (README: elementwise
   // error is meaningless near the many near-zero entries). The key-bias thirds of every
@@ -162,7 +162,6 @@ TEST_CASE("parity/backward: the gradient of every parameter and of the images") 
     ++compared;
   }
   CHECK(compared == 277);  // 279 tensors, 2 frozen
-  if (!r.images.requires_grad()) return;
   REQUIRE(r.images.grad().defined());
   const double e = rel_l2(r.images.grad(), f.io.get("grad/images_norm"));
   CHECK_MESSAGE(e <= kNoiseMultiple * f.rel_l2_floor_of("grad/images_norm"), "grad/images_norm: rel. L2 " << e);
