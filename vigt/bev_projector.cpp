@@ -45,9 +45,10 @@ BevProjector::BevProjector(const ViGTConfig& c, Generator& gen) {
   attn_2 = register_module("attn_2", std::make_shared<CrossAttentionLayer>(E, c.projector_heads[1], gen));
 }
 
-Tensor BevProjector::forward(const Tensor& kv, const Tensor& key_padding_mask) const {
+Tensor BevProjector::forward(const Tensor& kv, const Tensor& key_padding_mask, const Tensor& extra_queries) const {
   const int64_t B = kv.size(0);
   Tensor x = expand(unsqueeze(bev_queries, 0), {B, bev_queries.size(0), bev_queries.size(1)});  // [B, Q, E]
+  if (extra_queries.defined()) x = concat({x, extra_queries}, 1);                                // [B, Q + X, E]
   x = attn_1->forward(x, kv, key_padding_mask);                                                  // [B, Q, E]
   if (self_attn) x = self_attn->forward(x);                                                      // [B, Q, E]
   return attn_2->forward(x, kv, key_padding_mask);                                               // [B, Q, E]

@@ -34,7 +34,9 @@ class BevProjector : public nn::Module {
  public:
   BevProjector(const ViGTConfig& c, Generator& gen);
   // kv [B, L, E] camera tokens of one tapped layer -> BEV tokens [B, Qh*Qw, E], query q = Qw*row + col.
-  Tensor forward(const Tensor& kv, const Tensor& key_padding_mask) const;
+  // extra_queries [B, X, E] (the release's camera-token queries) are appended after the BEV queries
+  // and returned after them: the result is then [B, Qh*Qw + X, E].
+  Tensor forward(const Tensor& kv, const Tensor& key_padding_mask, const Tensor& extra_queries = Tensor()) const;
   Tensor bev_queries;  // [Qh*Qw, E], N(0, 1)
   std::shared_ptr<CrossAttentionLayer> attn_1, attn_2;
   std::shared_ptr<SelfAttentionLayer> self_attn;  // only when use_sa

@@ -53,8 +53,9 @@ ViGTConfig ViGTConfig::from_json_text(const std::string& text, const std::string
   ViGTConfig c;
   if (root.contains("name")) c.name = root["name"].get<std::string>();
   if (root.contains("image_short_side")) c.image_short_side = root["image_short_side"].get<int64_t>();
+  if (root.contains("camera_token_queries")) c.camera_token_queries = root["camera_token_queries"].get<bool>();
   if (root.contains("vigt_hf_config")) {
-    Reader r{root["vigt_hf_config"], source + ": vigt_hf_config"};
+    Reader r{root["vigt_hf_config"], source + ": vigt_hf_config", {}};
     r.ignore("backbone_model_name");
     r.get("intermediate_layers", c.intermediate_layers);
     r.get("add_cls_tokens", c.add_cls_tokens);
@@ -79,7 +80,7 @@ ViGTConfig ViGTConfig::from_json_text(const std::string& text, const std::string
     r.finish();
   }
   if (root.contains("backbone_constructor")) {
-    Reader r{root["backbone_constructor"], source + ": backbone_constructor"};
+    Reader r{root["backbone_constructor"], source + ": backbone_constructor", {}};
     BackboneConfig& b = c.backbone;
     r.get("img_size", b.img_size);
     r.get("patch_size", b.patch_size);

@@ -44,6 +44,10 @@ struct ViGTConfig {
   std::array<double, 3> roi_min{-40, -40, -1};
   std::array<double, 3> roi_max{40, 40, 5.4};
   int64_t image_short_side = 192;  // the demo's Resize(S)
+  // The release appends each camera's normed last-layer CLS token to every projector's queries and
+  // hands the updated tokens on to the next projector. With use_sa off they cannot change the BEV
+  // output (each query is processed alone), so they are off by default and kept only for parity.
+  bool camera_token_queries = false;
   std::string name = "paper";
 
   // Reads a config file (ours in configs/, or a fixture's config.json); unknown keys inside the

@@ -45,9 +45,10 @@ CameraSet CameraSet::from_stacked(const Tensor& images, int64_t front_index) {
 
 Tensor ViGT::encode(const std::vector<CameraSet>& batch, EncodeTrace* trace) const {
   if (batch.empty()) throw std::invalid_argument("ViGT::encode: empty batch");
-  const int64_t n_layers = int64_t(config.intermediate_layers.size()), E = config.backbone.embed_dim;
+  const int64_t n_layers = int64_t(config.intermediate_layers.size());
   // Per tapped layer, per sample: that sample's cameras' tokens in one sequence [sum L_c, E].
   std::vector<std::vector<Tensor>> per_layer(n_layers);
+  std::vector<Tensor> camera_cls;  // per sample [C, E]: each camera's CLS of the last tapped layer
   for (const CameraSet& s : batch) {
     const int64_t C = int64_t(s.images.size());
     if (C == 0) throw std::invalid_argument("ViGT::encode: a sample without cameras");
@@ -77,14 +78,36 @@ Tensor ViGT::encode(const std::vector<CameraSet>& batch, EncodeTrace* trace) con
         for (size_t k = 0; k < g.size(); ++k) cam_tokens[l][g[k]] = select(taps.layers[l], 0, int64_t(k));  // [L, E]
     }
     for (int64_t l = 0; l < n_layers; ++l) per_layer[l].push_back(C == 1 ? cam_tokens[l][0] : concat(cam_tokens[l], 0));  // [sum L_c, E]
+    if (config.camera_token_queries) {
+      std::vector<Tensor> cls;
+      for (int64_t c = 0; c < C; ++c) cls.push_back(narrow(cam_tokens[n_layers - 1][c], 0, cam_tokens[n_layers - 1][c].size(0) - 1, 1));  // [1, E]
+      camera_cls.push_back(concat(cls, 0));                                      // [C, E]
+    }
   }
-  (void)E;
+  // The release's camera-token queries: each camera's normed CLS of the last tapped layer (the
+  // last row of its tokens), chained through the projectors (parity only: they change nothing).
+  Tensor camera_tokens;
+  if (config.camera_token_queries) {
+    std::vector<Tensor> per_sample;
+    for (size_t b = 0; b < batch.size(); ++b) {
+      if (batch[b].images.size() != batch[0].images.size())
+        throw std::invalid_argument("ViGT::encode: camera_token_queries needs the same camera count in every sample (as the release's torch.stack)");
+      per_sample.push_back(camera_cls[b]);                                       // [C, E]
+    }
+    camera_tokens = stack(per_sample, 0);                                        // [B, C, E]
+  }
   std::vector<Tensor> bev_tokens;
+  const int64_t Q = config.cam2bev_bev_shape[0] * config.cam2bev_bev_shape[1];
   for (int64_t l = 0; l < n_layers; ++l) {
     Tensor mask;
     Tensor kv = pad_sequences(per_layer[l], &mask);                             // [B, Lmax, E]
     if (trace) { trace->kv.push_back(kv); trace->key_padding_mask = mask; }
-    bev_tokens.push_back((*projectors)[l].forward(kv, mask));                   // [B, Q, E]
+    Tensor out = (*projectors)[l].forward(kv, mask, camera_tokens);             // [B, Q (+ C), E]
+    if (camera_tokens.defined()) {
+      camera_tokens = narrow(out, 1, Q, out.size(1) - Q);                        // [B, C, E] to the next projector
+      out = narrow(out, 1, 0, Q);                                                // [B, Q, E]
+    }
+    bev_tokens.push_back(out);
   }
   if (trace) trace->bev_tokens = bev_tokens;
   return dpt->forward(bev_tokens);                                              // [B, F, Ho, Wo]

@@ -167,17 +167,18 @@ TEST_CASE("parity/backward: the gradient of every parameter and of the images") 
   CHECK_MESSAGE(e <= kNoiseMultiple * f.rel_l2_floor_of("grad/images_norm"), "grad/images_norm: rel. L2 " << e);
 }
 
-TEST_CASE("parity/camera-token queries cannot change the BEV output") {
-  // The release appends the cameras' CLS tokens as extra queries; with use_sa off each query
-  // is processed alone, so appending them changes nothing: check that our projector is
-  // per-query too, by running it with and without extra query rows.
+TEST_CASE("parity/camera-token queries (the release's, behind a flag) cannot change the BEV output") {
+  // The release appends the cameras' CLS tokens as extra queries and chains them through the
+  // projectors (the fixture was made that way). With use_sa off each query is processed alone, so
+  // with or without them the BEV tokens must agree - and with them still match the fixture.
   Fixture f;
-  Run r = run_forward(f, false);
-  const BevProjector& p = (*r.model->projectors)[0];
-  Tensor kv = r.trace.kv[0];
-  Tensor alone = p.attn_1->forward(unsqueeze(p.bev_queries, 0), kv, Tensor());
-  Generator gen(5);
-  Tensor extra = normal({1, 6, 64}, 0, 1, DType::f32, gen);
-  Tensor with = p.attn_1->forward(concat({unsqueeze(p.bev_queries, 0), extra}, 1), kv, Tensor());
-  CHECK(err_over_max(narrow(with, 1, 0, 16), alone) == 0.0);
+  Run plain = run_forward(f, false);
+  Fixture g;
+  g.config.camera_token_queries = true;
+  Run with = run_forward(g, false);
+  for (int p = 0; p < 4; ++p) {
+    CHECK(err_over_max(with.trace.bev_tokens[p], plain.trace.bev_tokens[p]) <= kFloorEps);
+    check_against(g, with.trace.bev_tokens[p], "proj/bev" + std::to_string(p), {16, 64});
+  }
+  check_against(g, with.bev, "dpt/out", {16, 32, 32});
 }

@@ -1,0 +1,35 @@
+#pragma once
+// Attention maps of the implicit BEV projectors (paper Fig. 3 and 5), recomputed from the model's
+// tensors rather than by changing the attention op: for projector p's first cross-attention,
+//   q = LN_q(bev_queries) Wq + bq,  k = LN_kv(kv) Wk + bk   (the packed in_proj rows [q | k | v]),
+//   A_h = softmax(q_h k_h^T / sqrt(D)) per head, A = mean over heads   -> [Q, L].
+// kv is the tapped layer's camera-token sequence (EncodeTrace::kv[p]): per camera its patch tokens
+// row-major, then its CLS token, cameras in CameraSet order.
+#include <cstdint>
+#include <vector>
+
+#include "tensor/tensor.h"
+#include "vigt/vigt_model.h"
+
+namespace vigt::eval {
+
+struct CameraTokens {
+  int64_t offset = 0;          // first token of this camera in the kv sequence
+  int64_t grid_h = 0, grid_w = 0;  // patch grid (image size // patch size)
+};
+
+struct AttentionMaps {
+  int64_t bev_h = 0, bev_w = 0;      // BEV query grid (query q = bev_w * row + col)
+  std::vector<CameraTokens> cameras;
+  Tensor weights;                    // f32 [Q, L] head-averaged attention of each BEV query over the tokens
+  // Camera to BEV: how much attention each BEV query gives camera c's patch tokens (sum) -> [bev_h, bev_w].
+  std::vector<float> camera_to_bev(int64_t camera) const;
+  // BEV to camera: the weights one BEV query gives camera c's patches -> [grid_h, grid_w].
+  std::vector<float> bev_to_camera(int64_t query, int64_t camera) const;
+};
+
+// cameras: the preprocessed sample that trace came from (for the patch grids); projector: which one.
+AttentionMaps projector_attention(const model::ViGT& model, const model::CameraSet& cameras,
+                                  const model::EncodeTrace& trace, int64_t projector);
+
+}  // namespace vigt::eval
