@@ -1,0 +1,57 @@
+// The batch loader: batches are a pure function of (seed, step) whether prefetched or not,
+// training draws rig families equally often, and camera dropout keeps the front camera.
+#include <doctest/doctest.h>
+
+#include <map>
+
+#include "vigt/apps/dataset.h"
+
+using namespace vigt;
+using namespace vigt::apps;
+
+TEST_CASE("loader/batches depend only on (seed, step); families are balanced") {
+  auto source = open_source("synth:seed=2,scenes=16");
+  TrainConfig cfg;
+  cfg.queries.positives = cfg.queries.negatives = 64;
+  BatchLoader a(*source, 28, cfg, 4), b(*source, 28, cfg, 4);
+  std::map<std::string, int> families;
+  for (int64_t step = 0; step < 6; ++step) {
+    Batch x = a.get(step);                     // prefetched path after the first
+    Batch y = b.make(step);                    // computed directly
+    CHECK(to_vector(x.queries) == to_vector(y.queries));
+    CHECK(to_vector(x.labels) == to_vector(y.labels));
+    REQUIRE(x.cameras.size() == 1);
+    CHECK(to_vector(x.cameras[0].images[0]) == to_vector(y.cameras[0].images[0]));
+    families[x.infos[0].family]++;
+    CHECK(x.infos[0].split == "train");
+  }
+  // Three training families (the fourth is held out), each drawn twice in six steps.
+  CHECK(families.size() == 3);
+  for (auto& [f, n] : families) CHECK(n == 2);
+  CHECK(families.count("waymo5") == 0);
+  Batch other = BatchLoader(*source, 28, cfg, 5).make(0);  // another seed: other queries
+  CHECK(to_vector(other.queries) != to_vector(a.make(0).queries));
+}
+
+TEST_CASE("loader/camera dropout drops only non-front cameras, deterministically") {
+  auto source = open_source("synth:seed=2,scenes=4");
+  TrainConfig cfg;
+  cfg.queries.positives = cfg.queries.negatives = 16;
+  cfg.camera_dropout = 0.5;
+  const data::Frame f = source->frame(0);
+  int64_t dropped = 0;
+  for (uint64_t key = 0; key < 8; ++key) {
+    TrainSample s = make_sample(f, source->info(0), 28, cfg, 1, key);
+    TrainSample again = make_sample(f, source->info(0), 28, cfg, 1, key);
+    CHECK(s.cameras.images.size() == again.cameras.images.size());
+    REQUIRE(s.cameras.front_index >= 0);
+    dropped += int64_t(f.cameras.size()) - int64_t(s.cameras.images.size());
+  }
+  CHECK(dropped > 0);
+  CHECK(dropped < 8 * int64_t(f.cameras.size() - 1));
+}
+
+TEST_CASE("loader/bad data specs are explained") {
+  CHECK_THROWS_WITH_AS(open_source("synth:seed=1,scenez=2"), doctest::Contains("keys: seed, scenes, res"), std::invalid_argument);
+  CHECK_THROWS_WITH_AS(open_source("/no/such/folder"), doctest::Contains("/no/such/folder: no such folder"), std::runtime_error);
+}
