@@ -105,6 +105,29 @@ TEST_CASE("train/interrupted and resumed equals uninterrupted, bit for bit") {
   fs::remove_all(parts);
 }
 
+TEST_CASE("train/non-finite steps are skipped with a warning, then the run stops with a clear message") {
+  // An absurd learning rate blows the weights up within a step or two; every later step is
+  // non-finite: those are skipped (no optimizer update) until max_bad_steps is exceeded.
+  const fs::path d = fresh_dir("nan");
+  fs::create_directories(d);
+  nlohmann::json cfg;
+  std::ifstream(std::string(VIGT_CONFIGS_DIR) + "/micro.json") >> cfg;
+  cfg["train"]["lr"] = 1e30;
+  cfg["train"]["warmup_fraction"] = 0.0;
+  cfg["train"]["max_bad_steps"] = 2;
+  cfg["train"]["clip_grad_norm"] = 0.0;
+  std::ofstream(d / "huge_lr.json") << cfg.dump();
+  const std::string log = (d / "log.txt").string();
+  const std::string cmd = std::string(VIGT_TRAIN_BIN) + " --quiet --config " + (d / "huge_lr.json").string() + " --data " + kData +
+                          " --steps 12 --seed 1 --threads 2 --out " + (d / "run").string() + " > " + log + " 2>&1";
+  CHECK(WEXITSTATUS(std::system(cmd.c_str())) == 1);
+  std::ifstream in(log);
+  const std::string text((std::istreambuf_iterator<char>(in)), {});
+  CHECK(text.find("step skipped") != std::string::npos);
+  CHECK(text.find("stopping: 3 non-finite steps") != std::string::npos);
+  fs::remove_all(d);
+}
+
 TEST_CASE("train/clear errors for bad arguments") {
   const fs::path d = fresh_dir("bad");
   CHECK(run("--config /nonexistent.json --data " + kData + " --out " + d.string()) != 0);
