@@ -66,8 +66,15 @@ struct ConvBackward final : Node {
 
 }  // namespace
 
+// FLOPs for the profile (2 x multiply-adds); 0 for shapes the op will reject.
+double conv_flops(const Tensor& x, const Tensor& w, std::array<int64_t, 2> stride, std::array<int64_t, 2> padding) {
+  if (x.dim() != 4 || w.dim() != 4 || stride[0] < 1 || stride[1] < 1) return 0.0;
+  const int64_t ho = (x.size(2) + 2 * padding[0] - w.size(2)) / stride[0] + 1, wo = (x.size(3) + 2 * padding[1] - w.size(3)) / stride[1] + 1;
+  return ho > 0 && wo > 0 ? 2.0 * double(x.size(0)) * double(w.numel()) * double(ho) * double(wo) : 0.0;
+}
+
 Tensor conv2d(const Tensor& x, const Tensor& w, const Tensor& bias, std::array<int64_t, 2> stride, std::array<int64_t, 2> padding) {
-  profile::ProfileScope scope("conv2d", 2.0 * double(x.size(0)) * double(w.numel()) * double((x.size(2) + 2 * padding[0] - w.size(2)) / stride[0] + 1) * double((x.size(3) + 2 * padding[1] - w.size(3)) / stride[1] + 1));
+  profile::ProfileScope scope("conv2d", conv_flops(x, w, stride, padding));
   check_args("conv2d", x, w, bias, 1);
   const cpu::Conv2dGeometry g = geometry(w, stride, padding);
   int64_t ho, wo;
@@ -80,7 +87,7 @@ Tensor conv2d(const Tensor& x, const Tensor& w, const Tensor& bias, std::array<i
 
 Tensor conv_transpose2d(const Tensor& x, const Tensor& w, const Tensor& bias, std::array<int64_t, 2> stride, std::array<int64_t, 2> padding,
                         std::array<int64_t, 2> output_padding) {
-  profile::ProfileScope scope("conv_transpose2d", 2.0 * double(x.numel() / x.size(1)) * double(w.numel()));
+  profile::ProfileScope scope("conv_transpose2d", x.dim() == 4 && w.dim() == 4 ? 2.0 * double(x.numel() / std::max<int64_t>(1, x.size(1))) * double(w.numel()) : 0.0);
   check_args("conv_transpose2d", x, w, bias, 0);
   const cpu::Conv2dGeometry g = geometry(w, stride, padding);
   for (int i = 0; i < 2; ++i)
