@@ -17,8 +17,13 @@ struct OracleOptions {
   //          holds a non-ground class or it lies below the ground height (bilinear between column
   //          centres). Occ3D labels the whole 0.4 m surface layer, so a grazing LiDAR ray would enter
   //          a ground voxel up to 0.2 m / slope early (AbsRel ~0.1 at 2 m sensor height); with the
-  //          surface the depth error is the voxel quantisation of objects only.
+  //          surface the depth error is the voxel quantisation of objects only. Object voxels are
+  //          eroded by `erode` (default voxel/4): the synthetic GT marks a voxel occupied when one of
+  //          its sub-samples at +-voxel/4 from the centre is inside an object, so along an axis the
+  //          surface lies in (face - voxel/4, face + 3 voxel/4]; the eroded face (face + voxel/4)
+  //          is then unbiased, within +-voxel/2 of it, instead of 0.1 m early on average.
   enum class Mode { voxels, surface } mode = Mode::voxels;
+  double erode = 0.1;   // metres (surface mode only)
   float logit = 30.0f;  // +logit inside, -logit outside: alpha = 1 - 9e-14, so a hit stops the ray at once
 };
 
