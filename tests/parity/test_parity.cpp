@@ -83,6 +83,7 @@ void check_against(const Fixture& f, const Tensor& ours, const std::string& name
   REQUIRE_MESSAGE(mine.shape() == ref.shape(), name << ": shape " << shape_str(mine.shape()) << " vs " << shape_str(ref.shape()));
   const double e = err_over_max(mine, ref);
   const double tol = std::max(kNoiseMultiple * f.floor_of(name), kFloorEps);
+  MESSAGE(name << ": error/max " << e << " (noise floor " << f.floor_of(name) << ", tolerance " << tol << ")");
   CHECK_MESSAGE(e <= tol, name << ": error/max " << e << " > " << tol << " (noise floor " << f.floor_of(name) << ")");
 }
 
@@ -137,6 +138,7 @@ TEST_CASE("parity/backward: the gradient of every parameter and of the images") 
   // attention have a mathematically zero gradient (softmax is shift invariant per query): the
   // stored ~1e-10 values are noise, so those slices are checked against an absolute bound.
   int compared = 0;
+  double worst_ratio = 0;  // the largest gradient error in units of its noise floor
   for (auto& [name, p] : r.model->named_parameters()) {
     const std::string key = "grad/" + name;
     if (!p.requires_grad()) {
@@ -159,11 +161,14 @@ TEST_CASE("parity/backward: the gradient of every parameter and of the images") 
     const double e = rel_l2(mine, ref);
     const double tol = std::max(kNoiseMultiple * f.rel_l2_floor_of(key), kFloorEps);
     CHECK_MESSAGE(e <= tol, key << ": rel. L2 " << e << " > " << tol);
+    worst_ratio = std::max(worst_ratio, e / std::max(f.rel_l2_floor_of(key), 1e-30));
     ++compared;
   }
   CHECK(compared == 277);  // 279 tensors, 2 frozen
+  MESSAGE("worst parameter gradient: " << worst_ratio << " x its noise floor (rel. L2)");
   REQUIRE(r.images.grad().defined());
   const double e = rel_l2(r.images.grad(), f.io.get("grad/images_norm"));
+  MESSAGE("grad/images_norm: rel. L2 " << e << " (noise floor " << f.rel_l2_floor_of("grad/images_norm") << ")");
   CHECK_MESSAGE(e <= kNoiseMultiple * f.rel_l2_floor_of("grad/images_norm"), "grad/images_norm: rel. L2 " << e);
 }
 
