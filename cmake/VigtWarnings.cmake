@@ -1,6 +1,7 @@
 # Warnings for our own targets (not for third-party headers).
 function(vigt_target_warnings target)
-  target_compile_options(${target} PRIVATE -Wall -Wextra -Wno-unused-parameter)
+  # Aggregates initialised with fewer fields than they have (InputSpec{shape}) are intended.
+  target_compile_options(${target} PRIVATE -Wall -Wextra -Wno-unused-parameter -Wno-missing-field-initializers)
 endfunction()
 
 # A layer's library: every .cpp in the folder (and given subfolders), one target.

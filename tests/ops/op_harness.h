@@ -65,15 +65,14 @@ void check_close(const Tensor& actual, const Tensor& expected, double rtol, doub
 
 }  // namespace vigt::test
 
-#define VIGT_OP_TEST_CONCAT2(a, b) a##b
-#define VIGT_OP_TEST_CONCAT(a, b) VIGT_OP_TEST_CONCAT2(a, b)
-#define VIGT_OP_TEST(id, cases_fn)                                                                  \
+// cases: anything callable returning std::vector<OpCase> (a function name or a lambda).
+#define VIGT_OP_TEST(id, ...)                                                                       \
   TEST_CASE("op/" id "/forward") {                                                                  \
-    for (const auto& c : cases_fn()) { CAPTURE(c.name); ::vigt::test::check_forward(c); }           \
+    for (const auto& c : (__VA_ARGS__)()) { CAPTURE(c.name); ::vigt::test::check_forward(c); }      \
   }                                                                                                 \
   TEST_CASE("op/" id "/gradcheck") {                                                                \
-    for (const auto& c : cases_fn()) { CAPTURE(c.name); if (c.gradcheck) ::vigt::test::check_gradcheck(c); } \
+    for (const auto& c : (__VA_ARGS__)()) { CAPTURE(c.name); if (c.gradcheck) ::vigt::test::check_gradcheck(c); } \
   }                                                                                                 \
   TEST_CASE("op/" id "/noncontiguous") {                                                            \
-    for (const auto& c : cases_fn()) { CAPTURE(c.name); if (c.noncontiguous) ::vigt::test::check_noncontiguous(c); } \
+    for (const auto& c : (__VA_ARGS__)()) { CAPTURE(c.name); if (c.noncontiguous) ::vigt::test::check_noncontiguous(c); } \
   }

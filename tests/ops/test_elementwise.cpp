@@ -104,7 +104,8 @@ std::vector<OpCase> scalar_cases() {
   one("x*3", [](const Tensor& x) { return x * 3.0; }, [](double x) { return x * 3; });
   one("x/4", [](const Tensor& x) { return x / 4.0; }, [](double x) { return x / 4; });
   one("x^2.5", [](const Tensor& x) { return pow(x, 2.5); }, [](double x) { return std::pow(x, 2.5); }, 0.2, 2);
-  one("clamp(-0.5,0.3)", [](const Tensor& x) { return clamp(x, -0.5, 0.3); }, [](double x) { return std::min(std::max(x, -0.5), 0.3); });
+  one("clamp (-0.5,0.3)", [](const Tensor& x) { return clamp(x, -0.5, 0.3); }, [](double x) { return std::min(std::max(x, -0.5), 0.3); });
+  one("clamp (0,inf)", [](const Tensor& x) { return clamp(x, 0.05, INFINITY); }, [](double x) { return std::max(x, 0.05); });
   return cases;
 }
 
@@ -126,11 +127,43 @@ std::vector<OpCase> where_cases() {
   return {c};
 }
 
+// The cases of one op out of a family's list (matched by the name's first word).
+std::vector<OpCase> only(std::vector<OpCase> all, const std::string& op) {
+  std::vector<OpCase> out;
+  for (auto& c : all)
+    if (c.name.substr(0, c.name.find(' ')) == op) out.push_back(std::move(c));
+  REQUIRE_MESSAGE(!out.empty(), "no cases for " << op);
+  return out;
+}
+
 }  // namespace
 
-VIGT_OP_TEST("unary", unary_cases)
-VIGT_OP_TEST("binary", binary_cases)
-VIGT_OP_TEST("scalar", scalar_cases)
+// One forward / gradcheck / noncontiguous triple per op.
+#define UNARY_TEST(op) VIGT_OP_TEST(#op, [] { return only(unary_cases(), #op); })
+#define BINARY_TEST(op) VIGT_OP_TEST(#op, [] { return only(binary_cases(), #op); })
+UNARY_TEST(neg)
+UNARY_TEST(exp)
+UNARY_TEST(log)
+UNARY_TEST(sqrt)
+UNARY_TEST(rsqrt)
+UNARY_TEST(abs)
+UNARY_TEST(relu)
+UNARY_TEST(gelu)
+UNARY_TEST(sigmoid)
+UNARY_TEST(tanh)
+UNARY_TEST(softplus)
+UNARY_TEST(sin)
+UNARY_TEST(cos)
+UNARY_TEST(square)
+BINARY_TEST(add)
+BINARY_TEST(sub)
+BINARY_TEST(mul)
+BINARY_TEST(div)
+BINARY_TEST(pow)
+BINARY_TEST(maximum)
+BINARY_TEST(minimum)
+VIGT_OP_TEST("clamp", [] { return only(scalar_cases(), "clamp"); })
+VIGT_OP_TEST("scalar_operands", scalar_cases)
 VIGT_OP_TEST("where", where_cases)
 
 TEST_CASE("op/maximum splits the gradient on ties") {
