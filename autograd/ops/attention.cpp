@@ -4,6 +4,7 @@
 #include <cmath>
 #include <limits>
 
+#include "autograd/ops/attention_fused.h"
 #include "autograd/ops/dispatch.h"
 #include "autograd/ops/elementwise.h"
 #include "autograd/ops/linalg.h"
@@ -12,9 +13,9 @@
 
 namespace vigt {
 
-namespace {
+namespace ops_detail {
 
-void check_inputs(const Tensor& q, const Tensor& k, const Tensor& v, const Tensor& mask) {
+void check_attention_inputs(const Tensor& q, const Tensor& k, const Tensor& v, const Tensor& mask) {
   ops_detail::common_device("attention", {&q, &k, &v, &mask});
   ops_detail::floating("attention", q);
   ops_detail::same_dtype("attention", q, k);
@@ -33,11 +34,19 @@ void check_inputs(const Tensor& q, const Tensor& k, const Tensor& v, const Tenso
   }
 }
 
-}  // namespace
+}  // namespace ops_detail
 
 Tensor attention(const Tensor& q, const Tensor& k, const Tensor& v, const Tensor& key_padding_mask, std::optional<double> scale) {
+  ops_detail::check_attention_inputs(q, k, v, key_padding_mask);
+  // The fused kernel covers every CPU float case (any strides, masks, Lq != Lk, D != Dv).
+  if (q.device() == Device::cpu && (q.dtype() == DType::f32 || q.dtype() == DType::f64))
+    return attention_fused(q, k, v, key_padding_mask, scale);
+  return attention_composed(q, k, v, key_padding_mask, scale);
+}
+
+Tensor attention_composed(const Tensor& q, const Tensor& k, const Tensor& v, const Tensor& key_padding_mask, std::optional<double> scale) {
   profile::ProfileScope scope("attention");
-  check_inputs(q, k, v, key_padding_mask);
+  ops_detail::check_attention_inputs(q, k, v, key_padding_mask);
   const int64_t batch = q.shape()[0], lk = k.shape()[2], d = q.shape()[3];
   const double s = scale ? *scale : 1.0 / std::sqrt(double(std::max<int64_t>(d, 1)));
   Tensor scores = mul(matmul(q, transpose(k, -1, -2)), s);  // [B, H, Lq, Lk]; k^T is a view, read with Trans::yes

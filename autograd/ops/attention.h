@@ -1,6 +1,8 @@
 #pragma once
 // Scaled dot-product attention composed from differentiable ops (matmul, mul, where, softmax).
-// This plain version is the oracle the fused CPU/CUDA kernels are tested against: keep it simple.
+// attention() runs the fused flash-style kernel (autograd/ops/attention_fused.h) for f32/f64 CPU
+// tensors and the composed definition otherwise; attention_composed() is that definition, kept plain
+// as the oracle the fused kernels are tested against.
 #include <optional>
 
 #include "tensor/tensor.h"
@@ -20,5 +22,15 @@ namespace vigt {
 // those rows before the softmax and the weights zeroed after, so no NaN is ever formed.
 Tensor attention(const Tensor& q, const Tensor& k, const Tensor& v, const Tensor& key_padding_mask = Tensor(),
                  std::optional<double> scale = std::nullopt);
+
+// The same contract, always composed from matmul, mul, where and softmax (any device, any floating dtype).
+Tensor attention_composed(const Tensor& q, const Tensor& k, const Tensor& v, const Tensor& key_padding_mask = Tensor(),
+                          std::optional<double> scale = std::nullopt);
+
+namespace ops_detail {
+// The argument checks shared by attention(), attention_composed() and attention_fused(): devices,
+// dtypes, [B, H, L, D] shapes, the mask's dtype and shape. Throws std::invalid_argument.
+void check_attention_inputs(const Tensor& q, const Tensor& k, const Tensor& v, const Tensor& key_padding_mask);
+}  // namespace ops_detail
 
 }  // namespace vigt
