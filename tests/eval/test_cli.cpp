@@ -52,7 +52,7 @@ TEST_CASE("cli/vigt-eval writes the metrics JSON per rig family and overall") {
   }
   CHECK(j["absrel"]["overall"].is_number());
   CHECK(j["f1"]["overall"].is_number());
-  CHECK(j["frames"]["overall"].get<double>() == 3);  // scenes 1 (val), 3 (waymo5 held out), 7 (held out)
+  CHECK(j["frames"]["overall"].get<double>() == 5);  // of 8 scenes: 4, 5, 6 val; 3, 7 held out (waymo5)
   CHECK(j["absrel"].contains("waymo5"));
   CHECK(j.contains("drop_cameras"));
   std::ifstream t(root() / "eval.txt");
@@ -68,7 +68,7 @@ TEST_CASE("cli/vigt-render writes PLY, PNG and labels.npz that open back") {
   const std::string cmd = std::string(VIGT_RENDER_BIN) + " --weights " + ck.string() + " --data synth:seed=3,scenes=8,res=28 --out " +
                           out.string() + " --rays 512 --image 64 --threads 2 > /dev/null 2>&1";
   REQUIRE(std::system(cmd.c_str()) == 0);
-  const fs::path d = out / "scene_000001";
+  const fs::path d = out / "scene_000003";  // the first val / held-out scene
   for (const char* png : {"depth.png", "bev.png", "occupancy.png", "occupancy_slice.png", "voxels_bev.png", "attention_cam0.png",
                           "attention_bev_to_cam0.png"}) {
     CAPTURE(png);

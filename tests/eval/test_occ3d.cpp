@@ -25,13 +25,13 @@ void put(std::vector<uint8_t>& b, uint64_t v, int n) {
 
 // A zip like Python's zipfile with force_zip64=True (what numpy's savez does): local headers carry
 // sizes 0xFFFFFFFF and a zip64 extra; the central directory holds the 32-bit sizes.
-std::vector<uint8_t> numpy_style_npz(const std::vector<synth::NpyArray>& arrays, bool deflate) {
+std::vector<uint8_t> numpy_style_npz(const std::vector<synth::NpyArray>& arrays, bool compressed) {
   std::vector<uint8_t> out, cd;
   int count = 0;
   for (const auto& a : arrays) {
     const std::vector<uint8_t> npy = synth::npy_bytes(a);
     std::vector<uint8_t> body = npy;
-    if (deflate) {
+    if (compressed) {
       z_stream z{};
       REQUIRE(deflateInit2(&z, 6, Z_DEFLATED, -15, 8, Z_DEFAULT_STRATEGY) == Z_OK);  // raw deflate, as zip stores it
       body.resize(deflateBound(&z, uLong(npy.size())));
@@ -46,12 +46,12 @@ std::vector<uint8_t> numpy_style_npz(const std::vector<synth::NpyArray>& arrays,
     const uint32_t crc = uint32_t(::crc32(0, npy.data(), uInt(npy.size())));
     const std::string name = a.name + ".npy";
     const uint32_t offset = uint32_t(out.size());
-    put(out, 0x04034b50, 4), put(out, 45, 2), put(out, 0, 2), put(out, deflate ? 8 : 0, 2), put(out, 0, 4), put(out, crc, 4);
+    put(out, 0x04034b50, 4), put(out, 45, 2), put(out, 0, 2), put(out, compressed ? 8 : 0, 2), put(out, 0, 4), put(out, crc, 4);
     put(out, 0xFFFFFFFFu, 4), put(out, 0xFFFFFFFFu, 4), put(out, name.size(), 2), put(out, 20, 2);
     out.insert(out.end(), name.begin(), name.end());
     put(out, 1, 2), put(out, 16, 2), put(out, npy.size(), 8), put(out, body.size(), 8);
     out.insert(out.end(), body.begin(), body.end());
-    put(cd, 0x02014b50, 4), put(cd, 45, 2), put(cd, 45, 2), put(cd, 0, 2), put(cd, deflate ? 8 : 0, 2), put(cd, 0, 4), put(cd, crc, 4);
+    put(cd, 0x02014b50, 4), put(cd, 45, 2), put(cd, 45, 2), put(cd, 0, 2), put(cd, compressed ? 8 : 0, 2), put(cd, 0, 4), put(cd, crc, 4);
     put(cd, body.size(), 4), put(cd, npy.size(), 4), put(cd, name.size(), 2), put(cd, 0, 2), put(cd, 0, 2), put(cd, 0, 2), put(cd, 0, 2);
     put(cd, 0, 4), put(cd, offset, 4);
     cd.insert(cd.end(), name.begin(), name.end());
@@ -88,11 +88,11 @@ fs::path write(const std::string& name, const std::vector<uint8_t>& bytes) {
 TEST_CASE("occ3d/reads labels.npz as np.savez and np.savez_compressed write it") {
   std::vector<uint8_t> sem;
   const auto arrays = labels_arrays(sem);
-  for (bool deflate : {false, true}) {
-    CAPTURE(deflate);
-    const auto bytes = numpy_style_npz(arrays, deflate);
-    if (deflate) CHECK(bytes.size() < 200000);  // really compressed (1.92 MB raw)
-    const fs::path p = write(deflate ? "c.npz" : "s.npz", bytes);
+  for (bool compressed : {false, true}) {
+    CAPTURE(compressed);
+    const auto bytes = numpy_style_npz(arrays, compressed);
+    if (compressed) CHECK(bytes.size() < 200000);  // really compressed (1.92 MB raw)
+    const fs::path p = write(compressed ? "c.npz" : "s.npz", bytes);
     const data::Occ3DLabels L = data::read_occ3d_labels(p);
     CHECK(L.shape == std::array<int64_t, 3>{200, 200, 16});
     CHECK(L.semantics == sem);

@@ -89,10 +89,6 @@ TEST_CASE("outputs/PNG: turbo images decode back with stb_image") {
   CHECK(int(px[br]) == int(std::lround(eval::turbo(1.0)[0] * 255)));
   CHECK(int(px[0]) == 0);
   stbi_image_free(px);
-  const LogitField floor = [](const float* p, int64_t k, float* l) {
-    for (int64_t i = 0; i < k; ++i) l[i] = p[3 * i + 2] <= 0.0f ? 30.0f : -30.0f;
-  };
-  (void)floor;
   fs::remove_all(dir);
 }
 

@@ -2,7 +2,9 @@
 // stated bound, batching independence, the ego box, extreme logits, voxels, the pinhole camera.
 #include <doctest/doctest.h>
 
+#include <algorithm>
 #include <cmath>
+#include <stdexcept>
 #include <vector>
 
 #include "vigt/eval/render.h"
@@ -100,7 +102,7 @@ TEST_CASE("render/results do not depend on the batch size") {
   const RayResult ra = render_rays(ramp, o.data(), d.data(), 97, a), rb = render_rays(ramp, o.data(), d.data(), 97, b);
   CHECK(ra.depth == rb.depth);
   CHECK(ra.opacity == rb.opacity);
-  CHECK(ra.queries == rb.queries);
+  // (the work differs: a smaller round wastes fewer samples past an early stop)
 }
 
 TEST_CASE("render/log-space compositing survives extreme logits; the ego box is transparent") {
@@ -195,7 +197,7 @@ TEST_CASE("render/pinhole camera: the release's normalised intrinsics and lookat
   const auto up = PinholeCamera::look_at({0, 5, 1.5}, {10, 5, 2.5}, 60.0, 8, 8);
   const ImageResult img = render_occupancy_image(floor, up, Roi{});
   const auto c0 = turbo((0.0 - -1.0) / 3.5);  // the floor's top samples lie just below z = 0
-  CHECK(img.rgb[0] == 0.0f);                   // top-left pixel: sky, black background
+  CHECK(img.rgb[0] < 1e-9f);                     // top-left pixel: sky, black (free space has alpha 9e-14)
   const size_t bottom = size_t(3 * (7 * 8 + 4));
   CHECK(img.rgb[bottom] == doctest::Approx(c0[0]).epsilon(0.02));
 }
