@@ -46,9 +46,14 @@ Setup& setup() {
   return s;
 }
 
-void run_eval(benchmark::State& state, bool folded, bool voxels) {
+// worst: the occupancy bias pushed to -1e4, so every sample is free: every ray marches to the ROI
+// exit (no early stop, ~1000 samples) and every visible voxel takes all 8 points (no early exit).
+void run_eval(benchmark::State& state, bool folded, bool voxels, bool worst = false) {
   omp_set_num_threads(int(state.range(0)));
   Setup& s = setup();
+  Tensor bias = s.model->decoder->occupancy->bias;
+  const float saved = bias.data<float>()[0];
+  if (worst) bias.data<float>()[0] = -1e4f;
   NoGradGuard ng;
   apps::EvalOptions opt;
   opt.voxels_enabled = voxels;
@@ -62,6 +67,7 @@ void run_eval(benchmark::State& state, bool folded, bool voxels) {
   }
   int64_t visible = 0;
   for (uint8_t v : s.gt.mask_camera) visible += v;
+  bias.data<float>()[0] = saved;
   state.counters["queries"] = double(queries);
   state.counters["visible_voxels"] = double(visible);
   state.counters["queries_per_s"] = benchmark::Counter(double(queries), benchmark::Counter::kIsIterationInvariantRate);
@@ -80,5 +86,6 @@ void BM_encode(benchmark::State& state) {
 BENCHMARK_CAPTURE(run_eval, folded_rays_and_voxels, true, true)->Name("render/folded/rays2048+visible_voxels/tiny/threads")->Arg(1)->Arg(2)->Unit(benchmark::kMillisecond);
 BENCHMARK_CAPTURE(run_eval, plain_rays_and_voxels, false, true)->Name("render/plain/rays2048+visible_voxels/tiny/threads")->Arg(2)->Unit(benchmark::kMillisecond);
 BENCHMARK_CAPTURE(run_eval, folded_rays, true, false)->Name("render/folded/rays2048/tiny/threads")->Arg(2)->Unit(benchmark::kMillisecond);
+BENCHMARK_CAPTURE(run_eval, folded_worst, true, true, true)->Name("render/folded/rays2048+visible_voxels/tiny/no_early_stop/threads")->Arg(1)->Arg(2)->Unit(benchmark::kMillisecond);
 BENCHMARK(BM_encode)->Name("render/encode/tiny/threads")->Arg(2)->Unit(benchmark::kMillisecond);
 BENCHMARK_MAIN();
