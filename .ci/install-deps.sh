@@ -10,6 +10,7 @@ packages=(
   nlohmann-json3-dev libstb-dev libcli11-dev libnanoflann-dev
   libopenblas-dev libdnnl-dev
   libjpeg62-turbo-dev
+  openmpi-bin libopenmpi-dev
 )
 missing=()
 for p in "${packages[@]}"; do

@@ -17,6 +17,8 @@ namespace vigt::autograd {
 namespace {
 std::atomic<uint64_t> g_next_sequence_nr{0};
 
+GradReadyHook g_grad_ready_hook;
+
 // Gradients are added out of place: the incoming tensors may alias other live tensors.
 Tensor accumulate(const Tensor& into, const Tensor& g) { return into.defined() ? add(into, g) : g; }
 }  // namespace
@@ -35,6 +37,8 @@ std::vector<Tensor> AccumulateGrad::apply(std::vector<Tensor> grad_outputs) {
   }
   return {};
 }
+
+void set_grad_ready_hook(GradReadyHook hook) { g_grad_ready_hook = std::move(hook); }
 
 Edge gradient_edge(const Tensor& t) {
   if (!t.defined()) return {};
@@ -77,15 +81,20 @@ void backward(const Tensor& root, const Tensor& grad, bool retain_graph) {
     throw std::invalid_argument("backward: grad of shape " + shape_str(root_grad.shape()) + " for a tensor of shape " + shape_str(root.shape()));
   }
   const Edge root_edge = gradient_edge(root);
+  const GradReadyHook hook = g_grad_ready_hook;  // a copy: the hook may not change mid-walk
 
-  // 1. Count, for every node reachable from the root, how many edges point at it.
+  // 1. Count, for every node reachable from the root, how many edges point at it (and, for the
+  //    hook, how many AccumulateGrad nodes feed each leaf).
   std::unordered_map<Node*, int> dependencies;
+  std::unordered_map<const TensorImpl*, int> sinks_left;
   {
     std::vector<Node*> stack{root_edge.node.get()};
     std::unordered_set<Node*> seen{root_edge.node.get()};
     while (!stack.empty()) {
       Node* n = stack.back();
       stack.pop_back();
+      if (hook)
+        if (auto* acc = dynamic_cast<AccumulateGrad*>(n)) sinks_left[acc->leaf.impl()]++;
       for (const Edge& e : n->next_edges) {
         if (!e.node) continue;
         dependencies[e.node.get()]++;
@@ -123,7 +132,9 @@ void backward(const Tensor& root, const Tensor& grad, bool retain_graph) {
       profile::ProfileScope scope(label);
       grads_out = node->apply(std::move(grads_in));
     }
-    if (!retain_graph && !dynamic_cast<AccumulateGrad*>(node.get())) {
+    auto* sink = dynamic_cast<AccumulateGrad*>(node.get());
+    if (sink && hook && --sinks_left[sink->leaf.impl()] == 0) hook(sink->leaf);
+    if (!retain_graph && !sink) {
       node->release_saved();
       node->released = true;
     }

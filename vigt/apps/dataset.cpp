@@ -153,8 +153,11 @@ Batch collate(std::vector<TrainSample> samples) {
   return b;
 }
 
-BatchLoader::BatchLoader(const FrameSource& source, int64_t short_side, const TrainConfig& cfg, uint64_t seed)
-    : source_(source), short_side_(short_side), cfg_(cfg), seed_(seed) {
+BatchLoader::BatchLoader(const FrameSource& source, int64_t short_side, const TrainConfig& cfg, uint64_t seed, int64_t shard,
+                         int64_t shards)
+    : source_(source), short_side_(short_side), cfg_(cfg), seed_(seed), shard_(shard), shards_(shards) {
+  if (shards < 1 || shard < 0 || shard >= shards)
+    throw std::invalid_argument("BatchLoader: shard " + std::to_string(shard) + " of " + std::to_string(shards));
   std::map<std::string, std::vector<int64_t>> families;
   for (int64_t i : source.indices("train")) families[source.info(i).family].push_back(i);
   if (families.empty()) throw std::runtime_error("the data has no training samples");
@@ -170,8 +173,9 @@ BatchLoader::~BatchLoader() {
 
 Batch BatchLoader::make(int64_t step) const {
   std::vector<TrainSample> samples;
-  for (int64_t b = 0; b < cfg_.batch_size * cfg_.grad_accum; ++b) {
-    const uint64_t key = uint64_t(step) * uint64_t(cfg_.batch_size * cfg_.grad_accum) + uint64_t(b);
+  const int64_t local = cfg_.batch_size * cfg_.grad_accum;
+  for (int64_t b = 0; b < local; ++b) {
+    const uint64_t key = uint64_t(step) * uint64_t(local * shards_) + uint64_t(shard_ * local + b);
     const auto& family = by_family_[size_t(key % by_family_.size())];
     const int64_t index = family[size_t(mix(seed_, key) % family.size())];
     samples.push_back(make_sample(source_.frame(index), source_.info(index), short_side_, cfg_, seed_, key));

@@ -58,10 +58,13 @@ TrainSample make_sample(const data::Frame& frame, const SampleInfo& info, int64_
 Batch collate(std::vector<TrainSample> samples);
 
 // The training batches, balanced over rig families (step s, slot b draws family (s*B + b) mod F, then
-// a scene of that family), prepared one step ahead on a background thread.
+// a scene of that family), prepared one step ahead on a background thread. With `shards` > 1 (data
+// parallelism) the global batch is shards * B and shard r draws its part of it, keys
+// s*(shards*B) + r*B + b: 2 shards of B see exactly the samples 1 shard of 2B sees.
 class BatchLoader {
  public:
-  BatchLoader(const FrameSource& source, int64_t short_side, const TrainConfig& cfg, uint64_t seed);
+  BatchLoader(const FrameSource& source, int64_t short_side, const TrainConfig& cfg, uint64_t seed, int64_t shard = 0,
+              int64_t shards = 1);
   ~BatchLoader();
   Batch get(int64_t step);  // blocks until step's batch is ready; prefetches step + 1
   Batch make(int64_t step) const;
@@ -72,6 +75,7 @@ class BatchLoader {
   int64_t short_side_;
   TrainConfig cfg_;
   uint64_t seed_;
+  int64_t shard_, shards_;
   std::vector<std::string> family_names_;
   std::vector<std::vector<int64_t>> by_family_;
   int64_t prefetched_step_ = -1;

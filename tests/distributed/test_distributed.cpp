@@ -1,0 +1,272 @@
+// vigt-train data parallel under mpirun: 2 CPU ranks at batch b train the same model as 1 process
+// at batch 2b, resume works at another rank count, and a mismatched, stuck or dead rank ends the
+// job with a message instead of a hang. Every case is skipped (with a message) when this build has
+// no MPI or mpirun is not installed.
+#include <doctest/doctest.h>
+
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstdlib>
+#include <filesystem>
+#include <fstream>
+#include <nlohmann/json.hpp>
+#include <string>
+#include <vector>
+
+#include "tensor/safetensors.h"
+#include "vigt/apps/checkpoint.h"
+
+namespace fs = std::filesystem;
+
+namespace {
+
+const std::string kData = "synth:seed=3,scenes=8";
+
+fs::path fresh_dir(const std::string& name) {
+  fs::path d = fs::temp_directory_path() / ("vigt_test_dist_" + name + "_" + std::to_string(::getpid()));
+  fs::remove_all(d);
+  fs::create_directories(d);
+  return d;
+}
+
+// Why not: the build has no MPI, or mpirun is not on this machine.
+std::string skip_reason() {
+  const std::string mpiexec = VIGT_MPIEXEC;
+  if (mpiexec.empty()) return "this build has no MPI (install libopenmpi-dev and reconfigure)";
+  if (::access(mpiexec.c_str(), X_OK) != 0) return mpiexec + " is not installed (apt-get install openmpi-bin)";
+  return "";
+}
+
+// mpirun as the CI machine needs it: root allowed, more ranks than cores allowed. OpenMPI's own
+// allocations are not leaks of ours (the sanitizer build reads this suppression file).
+std::string mpirun(int ranks) {
+  return "LSAN_OPTIONS=suppressions=" + std::string(VIGT_TESTS_DIR_DIST) + "/lsan.supp timeout 300 " + std::string(VIGT_MPIEXEC) +
+         " --oversubscribe --allow-run-as-root --bind-to none -np " + std::to_string(ranks) + " ";
+}
+
+int exit_code(int status) { return WIFEXITED(status) ? WEXITSTATUS(status) : 128 + WTERMSIG(status); }
+
+// Runs a shell command with stdout+stderr into `log`; returns its exit code.
+int sh(const std::string& cmd, const fs::path& log) { return exit_code(std::system((cmd + " > " + log.string() + " 2>&1").c_str())); }
+
+std::string read_all(const fs::path& p) {
+  std::ifstream in(p);
+  return std::string((std::istreambuf_iterator<char>(in)), {});
+}
+
+// micro with few queries (fast), validation every 5 steps (so the sharded validation runs too).
+fs::path small_config(const fs::path& dir) {
+  nlohmann::json cfg;
+  std::ifstream(std::string(VIGT_CONFIGS_DIR) + "/micro.json") >> cfg;
+  cfg["train"]["positives"] = 64;
+  cfg["train"]["negatives"] = 64;
+  cfg["train"]["val_every"] = 5;
+  cfg["train"]["val_samples"] = 2;
+  const fs::path p = dir / "micro_small.json";
+  std::ofstream(p) << cfg.dump(2);
+  return p;
+}
+
+std::string train_args(const fs::path& config, const fs::path& out, int steps, int batch) {
+  return std::string(VIGT_TRAIN_BIN) + " --quiet --config " + config.string() + " --data " + kData + " --seed 5 --steps " +
+         std::to_string(steps) + " --batch-size " + std::to_string(batch) + " --threads 1 --out " + out.string();
+}
+
+struct Row {
+  double loss, grad_norm, val_loss;
+};
+std::vector<Row> metrics(const fs::path& dir) {
+  std::ifstream in(dir / "metrics.jsonl");
+  std::vector<Row> out;
+  std::string line;
+  int64_t expect = 0;
+  while (std::getline(in, line)) {
+    auto j = nlohmann::json::parse(line);
+    REQUIRE(j.at("step").get<int64_t>() == expect++);  // one writer: each step once, in order
+    out.push_back({j.at("loss").get<double>(), j.at("grad_norm").get<double>(), j.value("val_loss", NAN)});
+  }
+  return out;
+}
+
+double rel(double a, double b) { return std::abs(a - b) / std::max(std::abs(a), 1e-30); }
+
+// Relative L2 distance between the two checkpoints' weights, per tensor (the worst) and overall.
+struct WeightDiff {
+  double worst_tensor = 0, overall = 0;
+  std::string worst_name;
+};
+WeightDiff weight_diff(const fs::path& a, const fs::path& b) {
+  auto fa = vigt::SafetensorsFile::open(a.string()), fb = vigt::SafetensorsFile::open(b.string());
+  WeightDiff d;
+  double diff2 = 0, norm2 = 0;
+  for (const std::string& name : fa.names()) {
+    if (name.rfind("model/", 0) != 0) continue;
+    const vigt::Tensor ta = fa.get(name), tb = fb.get(name);
+    REQUIRE(ta.numel() == tb.numel());
+    const float* pa = ta.data<float>();
+    const float* pb = tb.data<float>();
+    double t_diff2 = 0, t_norm2 = 0;
+    for (int64_t i = 0; i < ta.numel(); ++i) {
+      t_diff2 += (double(pa[i]) - pb[i]) * (double(pa[i]) - pb[i]);
+      t_norm2 += double(pa[i]) * pa[i];
+    }
+    diff2 += t_diff2;
+    norm2 += t_norm2;
+    const double r = t_norm2 > 0 ? std::sqrt(t_diff2 / t_norm2) : std::sqrt(t_diff2);
+    if (r > d.worst_tensor) {
+      d.worst_tensor = r;
+      d.worst_name = name;
+    }
+  }
+  d.overall = std::sqrt(diff2 / norm2);
+  return d;
+}
+
+// The tolerance. The two runs compute the same global-batch mean gradient from the same samples
+// (the loader gives rank r the keys s*2b + r*b + i that one process at 2b reads as slots r*b + i)
+// and apply the same AdamW/clipping arithmetic to it; only the order of f32 additions differs:
+// where one process sums a weight's gradient over all 2b samples inside one GEMM / reduction, the
+// ranks each sum b of them and MPI adds the two partial sums (the division by 2 is exact). The
+// forward per sample is the same computation in both runs. A reordered f32 sum of n terms differs
+// by about sqrt(n) * 2^-24 relative to the sum of magnitudes, ~1e-7 for these sizes, so losses and
+// gradient norms agree to well within 1e-6; AdamW then moves each weight by lr * m / (sqrt(v) + eps),
+// where the same relative perturbation goes in, so the weights after 5 steps agree to the same
+// order, measured as relative L2 distance per tensor (an element whose gradient is essentially zero
+// and pure rounding noise can differ by more in isolation; the L2 measure weighs it by its size).
+constexpr double kTolerance = 1e-6;
+
+}  // namespace
+
+TEST_CASE("distributed/2 ranks at batch 1 equal 1 process at batch 2 (5 steps, losses and weights)") {
+  if (const std::string why = skip_reason(); !why.empty()) {
+    MESSAGE("skipped: " << why);
+    return;
+  }
+  const fs::path d = fresh_dir("equiv");
+  const fs::path cfg = small_config(d);
+  const fs::path one = d / "one", two = d / "two";
+  const auto t0 = std::chrono::steady_clock::now();
+  REQUIRE(sh(train_args(cfg, one, 5, 2), d / "one.log") == 0);
+  const auto t1 = std::chrono::steady_clock::now();
+  const int rc = sh(mpirun(2) + train_args(cfg, two, 5, 1) + " --bucket-mb 0.25", d / "two.log");
+  const auto t2 = std::chrono::steady_clock::now();
+  const std::string log = read_all(d / "two.log");
+  INFO(log);
+  REQUIRE(rc == 0);
+  MESSAGE("1 process: " << std::chrono::duration<double>(t1 - t0).count() << " s, 2 ranks: " << std::chrono::duration<double>(t2 - t1).count()
+                        << " s");
+  // Rank 0 says how it ran, and prints every rank's timing.
+  CHECK(log.find("data parallel: mpi, 2 ranks, global batch 2 (1 per rank)") != std::string::npos);
+  CHECK(log.find("per-rank time over 5 steps") != std::string::npos);
+
+  const auto a = metrics(one), b = metrics(two);
+  REQUIRE(a.size() == 5);
+  REQUIRE(b.size() == 5);
+  double worst_loss = 0, worst_norm = 0;
+  for (size_t s = 0; s < a.size(); ++s) {
+    worst_loss = std::max(worst_loss, rel(a[s].loss, b[s].loss));
+    worst_norm = std::max(worst_norm, rel(a[s].grad_norm, b[s].grad_norm));
+  }
+  REQUIRE(!std::isnan(a[4].val_loss));
+  const double val = rel(a[4].val_loss, b[4].val_loss);
+  const WeightDiff w = weight_diff(vigt::apps::checkpoint_path(one, 5), vigt::apps::checkpoint_path(two, 5));
+  MESSAGE("worst relative difference: loss " << worst_loss << ", grad norm " << worst_norm << ", val loss " << val << ", weights (L2) "
+                                             << w.overall << " overall, " << w.worst_tensor << " worst tensor (" << w.worst_name << ")");
+  CHECK(worst_loss < kTolerance);
+  CHECK(worst_norm < kTolerance);
+  CHECK(val < kTolerance);
+  CHECK(w.overall < kTolerance);
+  CHECK(w.worst_tensor < kTolerance);
+  // They are not trivially equal because nothing ran: the weights moved from their initialisation.
+  CHECK(a[0].loss != a[4].loss);
+  // Only rank 0 wrote the run folder (one summary, with every rank's timing).
+  const auto summary = nlohmann::json::parse(read_all(two / "summary.json"));
+  CHECK(summary.at("ranks").size() == 2);
+  CHECK(summary.at("global_batch").get<int>() == 2);
+  fs::remove_all(d);
+}
+
+TEST_CASE("distributed/a 2-rank run resumes on 1 process (same global batch) and ends where 1 process would") {
+  if (const std::string why = skip_reason(); !why.empty()) {
+    MESSAGE("skipped: " << why);
+    return;
+  }
+  const fs::path d = fresh_dir("resume");
+  const fs::path cfg = small_config(d);
+  const fs::path one = d / "one", parts = d / "parts";
+  REQUIRE(sh(train_args(cfg, one, 5, 2), d / "one.log") == 0);
+  const int rc = sh(mpirun(2) + train_args(cfg, parts, 5, 1) + " --stop-after 3", d / "parts.log");
+  INFO(read_all(d / "parts.log"));
+  REQUIRE(rc == 130);  // interrupted as agreed by both ranks, checkpoint at step 3
+  REQUIRE(metrics(parts).size() == 3);
+  REQUIRE(sh(std::string(VIGT_TRAIN_BIN) + " --quiet --resume " + parts.string() + " --steps 5 --batch-size 2 --threads 1", d / "resume.log") == 0);
+  const auto a = metrics(one), b = metrics(parts);
+  REQUIRE(b.size() == 5);
+  for (size_t s = 0; s < a.size(); ++s) CHECK(rel(a[s].loss, b[s].loss) < kTolerance);
+  const WeightDiff w = weight_diff(vigt::apps::checkpoint_path(one, 5), vigt::apps::checkpoint_path(parts, 5));
+  MESSAGE("weights after 2 ranks (3 steps) + 1 process (2 steps) vs 1 process: relative L2 " << w.overall);
+  CHECK(w.overall < kTolerance);
+  CHECK(w.worst_tensor < kTolerance);
+  fs::remove_all(d);
+}
+
+TEST_CASE("distributed/ranks started with different configs stop with a clear error on every rank") {
+  if (const std::string why = skip_reason(); !why.empty()) {
+    MESSAGE("skipped: " << why);
+    return;
+  }
+  const fs::path d = fresh_dir("mismatch");
+  const fs::path cfg = small_config(d);
+  // MPMD launch: rank 0 and rank 1 get different seeds.
+  const std::string cmd = "LSAN_OPTIONS=suppressions=" + std::string(VIGT_TESTS_DIR_DIST) + "/lsan.supp timeout 300 " + std::string(VIGT_MPIEXEC) +
+                          " --oversubscribe --allow-run-as-root --bind-to none -np 1 " + train_args(cfg, d / "run", 3, 1) + " : -np 1 " +
+                          train_args(cfg, d / "run", 3, 1) + " --seed 6";
+  const int rc = sh(cmd, d / "log.txt");
+  const std::string log = read_all(d / "log.txt");
+  INFO(log);
+  CHECK(rc != 0);
+  CHECK(rc != 124);  // not the timeout's kill: it ended by itself
+  CHECK(log.find("rank 0 of 2: error: the ranks were not started alike; rank 1 differs from rank 0 in: seed/steps, weights") != std::string::npos);
+  CHECK(log.find("rank 1 of 2: error: the ranks were not started alike") != std::string::npos);
+  fs::remove_all(d);
+}
+
+TEST_CASE("distributed/a stuck rank ends the job at the collective timeout, with a message") {
+  if (const std::string why = skip_reason(); !why.empty()) {
+    MESSAGE("skipped: " << why);
+    return;
+  }
+  const fs::path d = fresh_dir("hang");
+  const fs::path cfg = small_config(d);
+  const auto t0 = std::chrono::steady_clock::now();
+  const int rc = sh(mpirun(2) + train_args(cfg, d / "run", 5, 1) + " --comm-timeout 3 --inject-fault 1:2:hang", d / "log.txt");
+  const double took = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  const std::string log = read_all(d / "log.txt");
+  INFO(log);
+  CHECK(rc != 0);
+  CHECK(rc != 124);  // ended by the trainer's watchdog, not by the test's 300 s guard
+  CHECK(log.find("rank 1: --inject-fault: hanging before step 2") != std::string::npos);
+  CHECK(log.find("rank 0 of 2: all_reduce_sum(f32): no progress for 3 s") != std::string::npos);
+  MESSAGE("the job ended " << took << " s after its start");
+  fs::remove_all(d);
+}
+
+TEST_CASE("distributed/a dead rank ends the job instead of hanging it") {
+  if (const std::string why = skip_reason(); !why.empty()) {
+    MESSAGE("skipped: " << why);
+    return;
+  }
+  const fs::path d = fresh_dir("dead");
+  const fs::path cfg = small_config(d);
+  const int rc = sh(mpirun(2) + train_args(cfg, d / "run", 5, 1) + " --comm-timeout 20 --inject-fault 1:2:exit", d / "log.txt");
+  const std::string log = read_all(d / "log.txt");
+  INFO(log);
+  CHECK(rc != 0);
+  CHECK(rc != 124);
+  CHECK(log.find("rank 1: --inject-fault: dying before step 2") != std::string::npos);
+  fs::remove_all(d);
+}
