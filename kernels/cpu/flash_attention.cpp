@@ -23,6 +23,7 @@ using flash_detail::TileOps;
 
 constexpr int64_t kBq = kFlashBlockQ;
 constexpr int64_t kBk = kFlashBlockK;  // also the row stride of the score tiles and of the packed K^T/V^T blocks
+static_assert(kBk % 16 == 0 && kBq % 12 == 0, "tiles are whole AVX-512 vectors (16 keys) and register tiles (12 rows)");
 
 // ---- portable primitives (f64, and f32 without AVX-512); contracts in flash_attention_internal.h ----
 
@@ -83,9 +84,26 @@ void softmax_grad_portable(int64_t rows, int64_t cols, T* s, int64_t lds, T* dp,
   }
 }
 
+// Portable pack_transposed. Writes contiguous, reads strided: the block's source rows stay in L1 across
+// the c loop, where the other order would scatter every store to a different line.
+template <typename T>
+void pack_transposed_portable(const T* x, int64_t rs, int64_t lk, int64_t w, T* dst, int64_t block) {
+  const int64_t nkb = (lk + block - 1) / block;
+  for (int64_t jb = 0; jb < nkb; ++jb) {
+    T* blk = dst + jb * w * block;
+    const int64_t j0 = jb * block, cols = std::min(block, lk - j0), padded = std::min(block, (cols + 15) / 16 * 16);
+    const T* src = x + j0 * rs;
+    for (int64_t c = 0; c < w; ++c) {
+      T* out = blk + c * block;
+      for (int64_t j = 0; j < cols; ++j) out[j] = src[j * rs + c];
+      std::fill(out + cols, out + padded, T(0));
+    }
+  }
+}
+
 template <typename T>
 TileOps<T> portable_ops() {
-  return {gemm_portable<T>, softmax_step_portable<T>, softmax_grad_portable<T>};
+  return {gemm_portable<T>, softmax_step_portable<T>, pack_transposed_portable<T>, softmax_grad_portable<T>};
 }
 
 TileOps<float> select_ops(float) { return active_isa() == Isa::avx512 ? flash_detail::tile_ops_avx512() : portable_ops<float>(); }
@@ -125,23 +143,6 @@ template <typename T>
 T* grown(std::vector<T>& v, size_t n) {
   if (v.size() < n) v.resize(n);
   return v.data();
-}
-
-// Packs rows [0, lk) of x (row stride rs, width w) transposed, per key block: dst[jb][c][j] (block row
-// stride kBk); columns past lk are zero, so a partial last block holds no garbage.
-template <typename T>
-void pack_transposed_blocks(const T* x, int64_t rs, int64_t lk, int64_t w, T* dst) {
-  const int64_t nkb = ceil_div(lk, kBk);
-  for (int64_t jb = 0; jb < nkb; ++jb) {
-    T* blk = dst + jb * w * kBk;
-    const int64_t j0 = jb * kBk, cols = std::min(kBk, lk - j0);
-    if (cols < kBk)
-      for (int64_t c = 0; c < w; ++c) std::fill(blk + c * kBk + cols, blk + (c + 1) * kBk, T(0));
-    for (int64_t j = 0; j < cols; ++j) {
-      const T* row = x + (j0 + j) * rs;
-      for (int64_t c = 0; c < w; ++c) blk[c * kBk + j] = row[c];
-    }
-  }
 }
 
 // The mask of batch b as 0/1 bytes over [0, nkb*kBk); returns whether any key of b is valid.
@@ -206,7 +207,7 @@ void forward_typed(const FlashAttentionParams<T>& p) {
       if (bh != packed_bh) {
         packed_bh = bh;
         alive = load_pad(p, b, pad);
-        if (alive) pack_transposed_blocks(p.k + b * p.k_batch_stride + h * p.k_head_stride, p.k_row_stride, p.lk, p.d, kt);
+        if (alive) ops.pack_transposed(p.k + b * p.k_batch_stride + h * p.k_head_stride, p.k_row_stride, p.lk, p.d, kt, kBk);
       }
       zero_rows(o, p.out_row_stride, rows, p.dv);
       if (!alive) {  // every key padding (or none at all): zeros, LSE -inf
@@ -278,8 +279,8 @@ void backward_typed(const FlashAttentionGradParams<T>& g) {
         zero_rows(dv, g.d_v_row_stride, p.lk, p.dv);
         continue;
       }
-      pack_transposed_blocks(k, p.k_row_stride, p.lk, p.d, kt);
-      pack_transposed_blocks(v, p.v_row_stride, p.lk, p.dv, vt);
+      ops.pack_transposed(k, p.k_row_stride, p.lk, p.d, kt, kBk);
+      ops.pack_transposed(v, p.v_row_stride, p.lk, p.dv, vt, kBk);
       for (int64_t i = 0; i < p.lq; ++i) {  // Di = rowsum(dO * O), in double
         double acc = 0;
         for (int64_t c = 0; c < p.dv; ++c) acc += double(dout[i * g.d_out_row_stride + c]) * double(o[i * p.out_row_stride + c]);

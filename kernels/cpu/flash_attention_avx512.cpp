@@ -209,8 +209,71 @@ void softmax_grad_avx512(int64_t rows, int64_t cols, float* s, int64_t lds, floa
   }
 }
 
+// 16 x 16 transpose in registers, in four stages (block sizes 8, 4, 2, 1): each stage swaps the
+// off-diagonal b x b sub-blocks of every 2b x 2b block, rows i and i + b (bit b of i clear) exchanging
+// halves through one permutex2var each. 64 permutes per 256 floats, against one scattered store per
+// float for the scalar loop (which cost 10 % of the backward).
+// Lane c of stage B's two permutes: row i keeps its columns with bit B clear and takes row i+B's
+// lower ones (lo); row i+B takes row i's upper ones and keeps its own upper ones (hi).
+constexpr int stage_lane(int c, int b, bool hi) { return hi ? ((c & b) ? 16 + c : c + b) : ((c & b) ? 16 + (c - b) : c); }
+
+template <int B, bool HI>
+inline __m512i stage_index() {  // a constant vector (folded by the compiler)
+  return _mm512_setr_epi32(stage_lane(0, B, HI), stage_lane(1, B, HI), stage_lane(2, B, HI), stage_lane(3, B, HI),
+                           stage_lane(4, B, HI), stage_lane(5, B, HI), stage_lane(6, B, HI), stage_lane(7, B, HI),
+                           stage_lane(8, B, HI), stage_lane(9, B, HI), stage_lane(10, B, HI), stage_lane(11, B, HI),
+                           stage_lane(12, B, HI), stage_lane(13, B, HI), stage_lane(14, B, HI), stage_lane(15, B, HI));
+}
+
+template <int B>
+inline void transpose_stage(__m512 (&r)[16]) {  // compile-time B: every r[] index is constant, r stays in registers
+  const __m512i lo = stage_index<B, false>(), hi = stage_index<B, true>();
+#pragma GCC unroll 16
+  for (int i = 0; i < 16; ++i) {
+    if (i & B) continue;
+    const __m512 a = r[i], c = r[i + B];
+    r[i] = _mm512_permutex2var_ps(a, lo, c);
+    r[i + B] = _mm512_permutex2var_ps(a, hi, c);
+  }
+}
+
+inline void transpose16(__m512 (&r)[16]) {
+  transpose_stage<8>(r);
+  transpose_stage<4>(r);
+  transpose_stage<2>(r);
+  transpose_stage<1>(r);
+}
+
+void pack_transposed_avx512(const float* x, int64_t rs, int64_t lk, int64_t w, float* dst, int64_t block) {
+  const int64_t nkb = (lk + block - 1) / block;
+  for (int64_t jb = 0; jb < nkb; ++jb) {
+    float* blk = dst + jb * w * block;
+    const int64_t j0 = jb * block, cols = std::min(block, lk - j0);
+    for (int64_t j16 = 0; j16 < cols; j16 += 16) {
+      const int64_t nrows = std::min<int64_t>(16, cols - j16);
+      const float* src = x + (j0 + j16) * rs;
+      for (int64_t c16 = 0; c16 < w; c16 += 16) {
+        const __mmask16 mc = lane_mask(w - c16);
+        __m512 r[16];
+        if (nrows == 16) {
+#pragma GCC unroll 16
+          for (int t = 0; t < 16; ++t) r[t] = _mm512_maskz_loadu_ps(mc, src + t * rs + c16);
+        } else {
+#pragma GCC unroll 16
+          for (int t = 0; t < 16; ++t) r[t] = t < nrows ? _mm512_maskz_loadu_ps(mc, src + t * rs + c16) : _mm512_setzero_ps();
+        }
+        transpose16(r);
+        const int64_t nc = std::min<int64_t>(16, w - c16);
+#pragma GCC unroll 16
+        for (int t = 0; t < 16; ++t)
+          if (t < nc) _mm512_storeu_ps(blk + (c16 + t) * block + j16, r[t]);
+      }
+    }
+  }
+}
+
 }  // namespace
 
-TileOps<float> tile_ops_avx512() { return {gemm_avx512, softmax_step_avx512, softmax_grad_avx512}; }
+TileOps<float> tile_ops_avx512() { return {gemm_avx512, softmax_step_avx512, pack_transposed_avx512, softmax_grad_avx512}; }
 
 }  // namespace vigt::cpu::flash_detail

@@ -27,6 +27,10 @@ struct TileOps {
   // The backward's elementwise part on a tile: s [rows, cols] raw scores in, P = exp(scale*s - lse_i) out
   // (0 where padded); dp [rows, cols] (row stride lddp) dO.V in, dS * scale = P * (dP - di_i) * scale out.
   // Columns [cols, round16(cols)) of both get 0. lse [rows], di [rows]: per-row LSE and rowsum(dO * O).
+  // Packs rows [0, lk) of x (row stride rs, width w, contiguous) transposed, in blocks of `block` keys:
+  // dst[jb*w*block + c*block + j] = x[(jb*block + j)*rs + c]. Columns of a partial last block past lk up
+  // to the next multiple of 16 are zero; the rest of it is never read.
+  void (*pack_transposed)(const T* x, int64_t rs, int64_t lk, int64_t w, T* dst, int64_t block);
   void (*softmax_grad)(int64_t rows, int64_t cols, T* s, int64_t lds, T* dp, int64_t lddp, const uint8_t* pad, T scale,
                        const T* lse, const T* di);
 };
