@@ -59,14 +59,15 @@ std::string read_all(const fs::path& p) {
 }
 
 // micro with few queries (fast), validation every 5 steps (so the sharded validation runs too).
-fs::path small_config(const fs::path& dir) {
+fs::path small_config(const fs::path& dir, double lr = 0.002) {
   nlohmann::json cfg;
   std::ifstream(std::string(VIGT_CONFIGS_DIR) + "/micro.json") >> cfg;
   cfg["train"]["positives"] = 64;
   cfg["train"]["negatives"] = 64;
   cfg["train"]["val_every"] = 5;
   cfg["train"]["val_samples"] = 2;
-  const fs::path p = dir / "micro_small.json";
+  cfg["train"]["lr"] = lr;
+  const fs::path p = dir / ("micro_small_lr" + std::to_string(lr) + ".json");
   std::ofstream(p) << cfg.dump(2);
   return p;
 }
@@ -128,16 +129,24 @@ WeightDiff weight_diff(const fs::path& a, const fs::path& b) {
 
 // The tolerance. The two runs compute the same global-batch mean gradient from the same samples
 // (the loader gives rank r the keys s*2b + r*b + i that one process at 2b reads as slots r*b + i)
-// and apply the same AdamW/clipping arithmetic to it; only the order of f32 additions differs:
-// where one process sums a weight's gradient over all 2b samples inside one GEMM / reduction, the
-// ranks each sum b of them and MPI adds the two partial sums (the division by 2 is exact). The
-// forward per sample is the same computation in both runs. A reordered f32 sum of n terms differs
-// by about sqrt(n) * 2^-24 relative to the sum of magnitudes, ~1e-7 for these sizes, so losses and
-// gradient norms agree to well within 1e-6; AdamW then moves each weight by lr * m / (sqrt(v) + eps),
-// where the same relative perturbation goes in, so the weights after 5 steps agree to the same
-// order, measured as relative L2 distance per tensor (an element whose gradient is essentially zero
-// and pure rounding noise can differ by more in isolation; the L2 measure weighs it by its size).
+// and apply the same clipping and AdamW arithmetic to it; only the order of f32 additions differs:
+// where one process sums a weight's gradient over all 2b samples inside one GEMM / reduction (and
+// the loss over 2b*N queries), each rank sums b of them and the all-reduce adds the two partial sums;
+// the division by 2 is exact, and the forward of each sample is the same computation in both runs.
+// A reordered f32 sum differs by a few 2^-24 ~ 6e-8 relative to the sum of the magnitudes of its
+// terms. For the losses, gradient norms and the weights as a whole (relative L2 distance) that is
+// the relative error too: measured ~4e-8 for losses and weights, ~2e-7 for gradient norms, so 1e-6
+// holds with margin and any real difference (other samples: ~1e-2; a sum not divided by the rank
+// count: a gradient norm 2x) is far outside it.
 constexpr double kTolerance = 1e-6;
+// Single tensors are a different matter: where an element's gradient is a sum that nearly cancels
+// (small compared with its terms), the same absolute rounding is a large relative error, and AdamW
+// divides by sqrt(v), so it moves such an element by ~lr whatever the gradient's size. The extreme
+// is the key part of attention's in_proj_bias, whose exact gradient is zero (softmax ignores a
+// shift common to all keys): its "gradient" is pure rounding noise, and its ~1e-6 moves differ
+// between any two summation orders. The worst tensor measured (such a bias) is 3e-5 relative:
+// bounded here by 3e-4 (10x), which still catches a wrong shard or update in any one tensor (~1).
+constexpr double kTensorTolerance = 3e-4;
 
 }  // namespace
 
@@ -180,7 +189,7 @@ TEST_CASE("distributed/2 ranks at batch 1 equal 1 process at batch 2 (5 steps, l
   CHECK(worst_norm < kTolerance);
   CHECK(val < kTolerance);
   CHECK(w.overall < kTolerance);
-  CHECK(w.worst_tensor < kTolerance);
+  CHECK(w.worst_tensor < kTensorTolerance);
   // They are not trivially equal because nothing ran: the weights moved from their initialisation.
   CHECK(a[0].loss != a[4].loss);
   // Only rank 0 wrote the run folder (one summary, with every rank's timing).
@@ -210,7 +219,7 @@ TEST_CASE("distributed/a 2-rank run resumes on 1 process (same global batch) and
   const WeightDiff w = weight_diff(vigt::apps::checkpoint_path(one, 5), vigt::apps::checkpoint_path(parts, 5));
   MESSAGE("weights after 2 ranks (3 steps) + 1 process (2 steps) vs 1 process: relative L2 " << w.overall);
   CHECK(w.overall < kTolerance);
-  CHECK(w.worst_tensor < kTolerance);
+  CHECK(w.worst_tensor < kTensorTolerance);
   fs::remove_all(d);
 }
 
@@ -220,17 +229,18 @@ TEST_CASE("distributed/ranks started with different configs stop with a clear er
     return;
   }
   const fs::path d = fresh_dir("mismatch");
-  const fs::path cfg = small_config(d);
-  // MPMD launch: rank 0 and rank 1 get different seeds.
+  const fs::path cfg = small_config(d), other = small_config(d, 0.001);
+  // MPMD launch: rank 1 gets a config with another learning rate.
   const std::string cmd = "LSAN_OPTIONS=suppressions=" + std::string(VIGT_TESTS_DIR_DIST) + "/lsan.supp timeout 300 " + std::string(VIGT_MPIEXEC) +
                           " --oversubscribe --allow-run-as-root --bind-to none -np 1 " + train_args(cfg, d / "run", 3, 1) + " : -np 1 " +
-                          train_args(cfg, d / "run", 3, 1) + " --seed 6";
+                          train_args(other, d / "run", 3, 1);
   const int rc = sh(cmd, d / "log.txt");
   const std::string log = read_all(d / "log.txt");
   INFO(log);
   CHECK(rc != 0);
   CHECK(rc != 124);  // not the timeout's kill: it ended by itself
-  CHECK(log.find("rank 0 of 2: error: the ranks were not started alike; rank 1 differs from rank 0 in: seed/steps, weights") != std::string::npos);
+  CHECK(log.find("rank 0 of 2: error: the ranks were not started alike (every rank needs the same config, data, seed, arguments, "
+                      "weights and resume checkpoint); rank 1 differs from rank 0 in: config") != std::string::npos);
   CHECK(log.find("rank 1 of 2: error: the ranks were not started alike") != std::string::npos);
   fs::remove_all(d);
 }
