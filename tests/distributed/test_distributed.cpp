@@ -196,6 +196,13 @@ TEST_CASE("distributed/2 ranks at batch 1 equal 1 process at batch 2 (5 steps, l
   const auto summary = nlohmann::json::parse(read_all(two / "summary.json"));
   CHECK(summary.at("ranks").size() == 2);
   CHECK(summary.at("global_batch").get<int>() == 2);
+  // The all-reduce overlapped the backward: with 10 buckets of 0.25 MiB, the hook started buckets
+  // before the backward ended (all 10 of each step, unless a parameter was never reached).
+  for (const auto& r : summary.at("ranks")) {
+    MESSAGE("rank " << r.at("rank") << ": " << r.at("buckets_overlapped") << " of " << r.at("buckets") << " buckets started during the backward");
+    CHECK(r.at("buckets").get<int>() == 5 * 10);
+    CHECK(r.at("buckets_overlapped").get<int>() >= 5 * 9);
+  }
   fs::remove_all(d);
 }
 

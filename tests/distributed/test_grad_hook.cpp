@@ -41,7 +41,7 @@ TEST_CASE("grad hook/fires once per leaf, after every use of it has added its gr
   CHECK(seen[w.impl()] == std::vector<double>{1, -2, 3});
 }
 
-TEST_CASE("grad hook/none installed: backward is unchanged; a removed hook is not called") {
+TEST_CASE("grad hook/a removed hook is not called, and backward is unchanged") {
   Tensor x = leaf({2}, {});
   int calls = 0;
   autograd::set_grad_ready_hook([&](const Tensor&) { calls++; });

@@ -133,6 +133,9 @@ class GradReducer {
     }
   }
   size_t buckets() const { return buckets_.size(); }
+  // Buckets whose all-reduce started during the backward (overlapped), out of all started.
+  int64_t launched_early() const { return launched_early_; }
+  int64_t launched() const { return launched_; }
 
   // Starts a round: the next backward's hook reports complete gradients here.
   void begin() {
@@ -142,6 +145,7 @@ class GradReducer {
     }
     reported_.assign(params_.size(), false);
     next_launch_ = 0;
+    in_backward_ = true;
   }
   void on_grad_ready(const Tensor& leaf) {
     auto it = index_.find(leaf.impl());
@@ -152,6 +156,7 @@ class GradReducer {
   // reach), launches the rest, waits, and writes the mean gradients back. Returns the seconds spent
   // waiting (the communication the backward did not hide).
   double finish() {
+    in_backward_ = false;
     for (size_t k = 0; k < params_.size(); ++k)
       if (!reported_[k]) pack(k);
     const auto t0 = std::chrono::steady_clock::now();
@@ -210,6 +215,8 @@ class GradReducer {
       while (next_launch_ < buckets_.size() && buckets_[next_launch_].ready == buckets_[next_launch_].params.size()) {
         Bucket& go = buckets_[next_launch_++];
         go.work = comm_.all_reduce_sum_async(go.flat.data(), go.flat.size());
+        launched_++;
+        if (in_backward_) launched_early_++;
       }
   }
 
@@ -220,6 +227,8 @@ class GradReducer {
   std::unordered_map<const TensorImpl*, size_t> index_;
   std::vector<bool> reported_;
   size_t next_launch_ = 0;
+  bool in_backward_ = false;
+  int64_t launched_ = 0, launched_early_ = 0;
 };
 
 // Installs the engine's grad-ready hook for one backward.
@@ -285,6 +294,9 @@ int main(int argc, char** argv) {
   std::unique_ptr<Communicator> comm;
   try {
     comm = make_communicator(comm_options);
+    if (comm->device_buffers())
+      throw CollectiveError("--dist " + comm->backend() + " all-reduces GPU memory, but vigt-train trains on the CPU (the CUDA backend "
+                            "does not exist yet): use --dist mpi (or auto) for CPU ranks");
     const int rank = comm->rank(), world = comm->world_size();
     const bool lead = rank == 0;  // the rank that writes the run folder and prints
     if (threads > 0) omp_set_num_threads(int(threads));
@@ -561,20 +573,24 @@ int main(int argc, char** argv) {
       nlohmann::json mine = {{"rank", rank},           {"data_s", timing.data},         {"compute_s", timing.compute},
                              {"comm_wait_s", timing.comm_wait}, {"comm_busy_s", cs.busy_s}, {"optimizer_s", timing.optimizer},
                              {"validation_s", timing.validation}, {"checkpoint_s", timing.checkpoint}, {"total_s", timing.total},
-                             {"allreduce_mib", double(cs.bytes) / (1024.0 * 1024.0)}, {"collectives", cs.collectives}};
+                             {"allreduce_mib", double(cs.bytes) / (1024.0 * 1024.0)}, {"collectives", cs.collectives},
+                             {"buckets_overlapped", reducer->launched_early()}, {"buckets", reducer->launched()}};
       const std::vector<std::string> all = comm->all_gather(mine.dump());
       if (lead) {
         const int64_t ran = step - start_step;
         std::fprintf(stderr, "per-rank time over %lld steps (s): compute = forward+backward, comm wait = all-reduce time not hidden by the backward,\n"
-                             "comm busy = time any all-reduce was in flight (hidden or not)\n", (long long)ran);
-        std::fprintf(stderr, "  rank     data  compute  comm-wait  optimizer  validation  checkpoint    total | comm-busy  MiB-reduced\n");
+                             "comm busy = time any all-reduce was in flight (hidden or not), overlapped = gradient buckets started during the backward\n",
+                     (long long)ran);
+        std::fprintf(stderr, "  rank     data  compute  comm-wait  optimizer  validation  checkpoint    total | comm-busy  MiB-reduced  overlapped\n");
         nlohmann::json ranks = nlohmann::json::array();
         for (const std::string& s : all) {
           const auto j = nlohmann::json::parse(s);
           ranks.push_back(j);
-          std::fprintf(stderr, "  %4d %8.2f %8.2f %10.2f %10.2f %11.2f %11.2f %8.2f | %9.2f %12.1f\n", j["rank"].get<int>(), j["data_s"].get<double>(),
+          const std::string overlapped = std::to_string(j["buckets_overlapped"].get<int64_t>()) + "/" + std::to_string(j["buckets"].get<int64_t>());
+          std::fprintf(stderr, "  %4d %8.2f %8.2f %10.2f %10.2f %11.2f %11.2f %8.2f | %9.2f %12.1f %11s\n", j["rank"].get<int>(), j["data_s"].get<double>(),
                        j["compute_s"].get<double>(), j["comm_wait_s"].get<double>(), j["optimizer_s"].get<double>(), j["validation_s"].get<double>(),
-                       j["checkpoint_s"].get<double>(), j["total_s"].get<double>(), j["comm_busy_s"].get<double>(), j["allreduce_mib"].get<double>());
+                       j["checkpoint_s"].get<double>(), j["total_s"].get<double>(), j["comm_busy_s"].get<double>(), j["allreduce_mib"].get<double>(),
+                       overlapped.c_str());
         }
         summary["ranks"] = ranks;
         summary["global_batch"] = global_batch;
