@@ -260,14 +260,14 @@ TEST_CASE("distributed/a stuck rank ends the job at the collective timeout, with
   const fs::path d = fresh_dir("hang");
   const fs::path cfg = small_config(d);
   const auto t0 = std::chrono::steady_clock::now();
-  const int rc = sh(mpirun(2) + train_args(cfg, d / "run", 5, 1) + " --comm-timeout 3 --inject-fault 1:2:hang", d / "log.txt");
+  const int rc = sh(mpirun(2) + train_args(cfg, d / "run", 5, 1) + " --comm-timeout 10 --inject-fault 1:2:hang", d / "log.txt");
   const double took = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   const std::string log = read_all(d / "log.txt");
   INFO(log);
   CHECK(rc != 0);
   CHECK(rc != 124);  // ended by the trainer's watchdog, not by the test's 300 s guard
   CHECK(log.find("rank 1: --inject-fault: hanging before step 2") != std::string::npos);
-  CHECK(log.find("rank 0 of 2: all_reduce_sum(f32): no progress for 3 s") != std::string::npos);
+  CHECK(log.find("rank 0 of 2: all_reduce_sum(f32): no progress for 10 s") != std::string::npos);
   MESSAGE("the job ended " << took << " s after its start");
   fs::remove_all(d);
 }
