@@ -41,11 +41,17 @@ std::string skip_reason() {
   return "";
 }
 
-// mpirun as the CI machine needs it: root allowed, more ranks than cores allowed. OpenMPI's own
-// allocations are not leaks of ours (the sanitizer build reads this suppression file).
+// The environment of the ranks. In the sanitizer build, LeakSanitizer stays off for them: Open MPI
+// keeps its runtime's allocations until exit by design and unloads its components (dlclose) in
+// MPI_Finalize, so those reports cannot even be told apart by library for a suppression file.
+// vigt-train's own leaks are checked by tests/train, which runs it without MPI; the address and UB
+// checks stay on here.
+const std::string kRankEnv = "ASAN_OPTIONS=\"${ASAN_OPTIONS}:detect_leaks=0\" timeout 300 ";
+
+// mpirun as the CI machine needs it: root allowed, more ranks than cores allowed, no core binding
+// (each rank's threads may use any core).
 std::string mpirun(int ranks) {
-  return "LSAN_OPTIONS=suppressions=" + std::string(VIGT_TESTS_DIR_DIST) + "/lsan.supp timeout 300 " + std::string(VIGT_MPIEXEC) +
-         " --oversubscribe --allow-run-as-root --bind-to none -np " + std::to_string(ranks) + " ";
+  return kRankEnv + std::string(VIGT_MPIEXEC) + " --oversubscribe --allow-run-as-root --bind-to none -np " + std::to_string(ranks) + " ";
 }
 
 int exit_code(int status) { return WIFEXITED(status) ? WEXITSTATUS(status) : 128 + WTERMSIG(status); }
@@ -238,9 +244,7 @@ TEST_CASE("distributed/ranks started with different configs stop with a clear er
   const fs::path d = fresh_dir("mismatch");
   const fs::path cfg = small_config(d), other = small_config(d, 0.001);
   // MPMD launch: rank 1 gets a config with another learning rate.
-  const std::string cmd = "LSAN_OPTIONS=suppressions=" + std::string(VIGT_TESTS_DIR_DIST) + "/lsan.supp timeout 300 " + std::string(VIGT_MPIEXEC) +
-                          " --oversubscribe --allow-run-as-root --bind-to none -np 1 " + train_args(cfg, d / "run", 3, 1) + " : -np 1 " +
-                          train_args(other, d / "run", 3, 1);
+  const std::string cmd = mpirun(1) + train_args(cfg, d / "run", 3, 1) + " : -np 1 " + train_args(other, d / "run", 3, 1);
   const int rc = sh(cmd, d / "log.txt");
   const std::string log = read_all(d / "log.txt");
   INFO(log);
