@@ -17,6 +17,7 @@
 #include "data/frame.h"
 #include "data/preprocess.h"
 #include "tensor/safetensors.h"
+#include "vigt/apps/evaluation.h"
 #include "vigt/summary.h"
 #include "vigt/vigt_model.h"
 
@@ -64,30 +65,20 @@ int main(int argc, char** argv) {
   try {
     if (threads > 0) omp_set_num_threads(int(threads));
     const model::ViGTConfig cfg = model::ViGTConfig::from_file(config_path);
-    model::ViGT m(cfg, 0);
     if (summary) {
+      model::ViGT m(cfg, 0);
       // 6 cameras of the demo's 1600 x 900 after Resize(short side), floored to the patch size.
       const int64_t h = cfg.image_short_side, w = cfg.image_short_side * 1600 / 900;
       std::printf("%s", model::summary_text(m, 6, h, w, 300000).c_str());
       return 0;
     }
     if (weights.empty() || frame_dir.empty()) throw std::runtime_error("need --weights and --frame (or --summary)");
-    {
-      SafetensorsFile f = SafetensorsFile::open(weights);
-      std::map<std::string, Tensor> w;
-      for (const auto& n : f.names()) {
-        if (n.rfind("optim/", 0) == 0) continue;                        // a vigt-train checkpoint
-        w[n.rfind("model/", 0) == 0 ? n.substr(6) : n] = f.get(n);
-      }
-      m.load_state_dict(w, weights);
-    }
+    std::unique_ptr<model::ViGT> loaded = apps::load_model(weights, config_path);  // official names or a vigt-train checkpoint
+    model::ViGT& m = *loaded;
     m.eval();
     NoGradGuard no_grad;
     data::Frame frame = data::load_frame(frame_dir);
-    data::ImagePreprocessor pre(cfg.image_short_side);
-    model::CameraSet cams;
-    cams.front_index = frame.front_camera_idx;
-    for (const auto& c : frame.cameras) cams.images.push_back(pre(c.image));
+    model::CameraSet cams = apps::frame_cameras(frame, cfg.image_short_side);
     Tensor bev = m.encode({cams});                                        // [1, F, H, W]
     if (!bev_out.empty()) save_safetensors(bev_out, {{"bev", select(bev, 0, 0)}});
     auto occupancy = [&](const Tensor& q) {                              // [1, N, 3] -> [N]
