@@ -17,6 +17,7 @@
 #include <map>
 #include <string>
 
+#include "fma_peak.h"
 #include "autograd/ops/ops.h"
 #include "tensor/random.h"
 
@@ -24,67 +25,10 @@ namespace {
 
 using namespace vigt;
 
-std::map<int, double>& measured_peak() {  // threads -> GFLOP/s of peak/fma in this run
-  static std::map<int, double> peak;
-  return peak;
-}
-
-// Timed here rather than by Google Benchmark's CPU clock: on this shared 2-core machine CPU time hides
-// preemption, and UseRealTime() would rename every case.
-void set_counters(benchmark::State& state, double flops_per_iter, int threads, double wall_seconds) {
-  if (state.iterations() == 0 || wall_seconds <= 0) return;
-  const double gflops = double(state.iterations()) * flops_per_iter * 1e-9 / wall_seconds;
-  state.counters["GFLOPS"] = gflops;
-  state.counters["wall_ms"] = wall_seconds * 1e3 / double(state.iterations());
-  auto it = measured_peak().find(threads);
-  if (it != measured_peak().end() && it->second > 0) state.counters["peak_frac"] = gflops / it->second;
-}
-
-// --- the FMA peak (bench_gemm's loop): 16 independent accumulator chains per thread ---
-__attribute__((target("avx512f,fma"))) float fma_chains(int64_t iters) {
-  __m512 acc[16];
-  for (int i = 0; i < 16; ++i) acc[i] = _mm512_set1_ps(float(i) * 1e-3f);
-  const __m512 x = _mm512_set1_ps(0.999f), y = _mm512_set1_ps(1e-3f);
-  for (int64_t it = 0; it < iters; ++it) {
-#pragma GCC unroll 16
-    for (int i = 0; i < 16; ++i) acc[i] = _mm512_fmadd_ps(acc[i], x, y);
-  }
-  __m512 s = acc[0];
-  for (int i = 1; i < 16; ++i) s = _mm512_add_ps(s, acc[i]);
-  return _mm512_reduce_add_ps(s);
-}
-
-void bench_peak(benchmark::State& state, int threads) {
-  if (!__builtin_cpu_supports("avx512f")) {
-    state.SkipWithError("peak/fma needs AVX-512");
-    return;
-  }
-  const int64_t iters = 1 << 20;
-  omp_set_num_threads(threads);
-  float sink = 0;
-  const double t0 = omp_get_wtime();
-  for (auto _ : state) {
-#pragma omp parallel num_threads(threads) reduction(+ : sink)
-    sink += fma_chains(iters);
-    benchmark::DoNotOptimize(sink);
-  }
-  set_counters(state, double(iters) * 16 * 16 * 2 * threads, threads, omp_get_wtime() - t0);
-}
-
-void calibrate_peak(int threads) {
-  if (!__builtin_cpu_supports("avx512f")) return;
-  const int64_t iters = 1 << 20;
-  float sink = 0;
-  double best = 0;
-  for (int rep = 0; rep < 7; ++rep) {
-    const double t0 = omp_get_wtime();
-#pragma omp parallel num_threads(threads) reduction(+ : sink)
-    sink += fma_chains(iters);
-    best = std::max(best, double(iters) * 16 * 16 * 2 * threads / (omp_get_wtime() - t0) * 1e-9);
-  }
-  benchmark::DoNotOptimize(sink);
-  measured_peak()[threads] = best;
-}
+using vigt::bench::bench_peak;
+using vigt::bench::calibrate_peak;
+using vigt::bench::measured_peak;
+using vigt::bench::set_counters;
 
 // --- attention cases ---
 
