@@ -11,6 +11,7 @@ packages=(
   libopenblas-dev libdnnl-dev
   libjpeg62-turbo-dev
   openmpi-bin libopenmpi-dev
+  chromium
 )
 missing=()
 for p in "${packages[@]}"; do
