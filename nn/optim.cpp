@@ -1,3 +1,4 @@
+// Derivation: docs/derivations/adamw.md
 #include "nn/optim.h"
 
 #include <cmath>

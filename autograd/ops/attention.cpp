@@ -1,3 +1,4 @@
+// Derivation: docs/derivations/attention.md
 #include "autograd/profile.h"
 #include "autograd/ops/attention.h"
 

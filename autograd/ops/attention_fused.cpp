@@ -1,3 +1,4 @@
+// Derivation: docs/derivations/attention.md
 #include "autograd/ops/attention_fused.h"
 
 #include <cmath>

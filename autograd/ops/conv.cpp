@@ -1,3 +1,4 @@
+// Derivation: docs/derivations/conv.md
 #include "autograd/profile.h"
 #include "autograd/ops/conv.h"
 

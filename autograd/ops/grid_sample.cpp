@@ -1,3 +1,4 @@
+// Derivation: docs/derivations/grid_sample.md
 #include "autograd/profile.h"
 #include "autograd/ops/grid_sample.h"
 

@@ -1,3 +1,4 @@
+// Derivation: docs/derivations/bce_with_logits.md
 #include "autograd/profile.h"
 #include "autograd/ops/loss.h"
 

@@ -1,3 +1,4 @@
+// Derivation: docs/derivations/layer_norm.md
 #include "autograd/profile.h"
 #include "autograd/ops/norm.h"
 

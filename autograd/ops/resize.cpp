@@ -1,3 +1,4 @@
+// Derivation: docs/derivations/bilinear_resize.md
 #include "autograd/profile.h"
 #include "autograd/ops/resize.h"
 

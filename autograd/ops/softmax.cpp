@@ -1,3 +1,4 @@
+// Derivation: docs/derivations/softmax.md
 #include "autograd/profile.h"
 #include "autograd/ops/softmax.h"
 

@@ -1,3 +1,4 @@
+// Derivation: docs/derivations/adamw.md
 #include "kernels/cpu/adamw.h"
 
 #include <cmath>

@@ -1,6 +1,7 @@
 // Fused attention driver: the block loops, the thread split and the portable tile primitives.
 // The algorithm, layout and determinism argument are in flash_attention.h; the AVX-512 primitives in
 // flash_attention_avx512.cpp.
+// Derivation: docs/derivations/attention.md
 #include "kernels/cpu/flash_attention.h"
 
 #include <omp.h>

@@ -9,6 +9,7 @@
 // (k = 48..128), so nothing is packed here except K^T / V^T once per head (by the driver).
 // GCC 12 flags its own intrinsics (_mm512_max_ps, roundscale, scalef start from an undefined vector) as
 // maybe-uninitialized when inlined here: a known false positive, silenced for this file only.
+// Derivation: docs/derivations/attention.md
 #pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
 #include <immintrin.h>
 

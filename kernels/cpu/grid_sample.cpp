@@ -6,6 +6,7 @@
 //   d out/diy = (v10 - v00)(1-tx) + (v11 - v01) tx
 // (with v = 0 for taps outside the image under zeros padding), and the grid gradient is
 // d out/dix * d ix/d g per axis, summed over channels with grad_out as weights.
+// Derivation: docs/derivations/grid_sample.md
 #include "kernels/cpu/grid_sample.h"
 
 #include <omp.h>

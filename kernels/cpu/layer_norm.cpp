@@ -1,4 +1,5 @@
 // Layer norm kernels; the formulas and the determinism argument are in layer_norm.h.
+// Derivation: docs/derivations/layer_norm.md
 #include "kernels/cpu/layer_norm.h"
 
 #include <algorithm>

@@ -1,4 +1,5 @@
 // Loss kernels; formulas in loss.h. Elementwise, so for_each_strided's split over threads is exact.
+// Derivation: docs/derivations/bce_with_logits.md
 #include "kernels/cpu/loss.h"
 
 #include <cmath>

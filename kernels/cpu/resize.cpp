@@ -11,6 +11,7 @@
 //   w0 = k2(t + 1), w1 = k1(t), w2 = k1(1 - t), w3 = k2(2 - t)
 //   k1(d) = ((A + 2) d - (A + 3)) d^2 + 1            for |d| <= 1
 //   k2(d) = ((A d - 5A) d + 8A) d - 4A                for 1 < |d| < 2
+// Derivation: docs/derivations/bilinear_resize.md
 #include "kernels/cpu/resize.h"
 
 #include <omp.h>

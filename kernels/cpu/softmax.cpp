@@ -1,5 +1,6 @@
 // Softmax / log-softmax kernels: one row along `dim` per iteration, rows split over threads.
 // See softmax.h for the formulas.
+// Derivation: docs/derivations/softmax.md
 #include "kernels/cpu/softmax.h"
 
 #include <cmath>
