@@ -1,4 +1,6 @@
 #include "autograd/profile.h"
+
+#include <algorithm>
 #include "autograd/ops/elementwise.h"
 
 #include "autograd/engine.h"
@@ -7,6 +9,8 @@
 #include "autograd/ops/reduce.h"
 #include "autograd/saved_tensor.h"
 #include "kernels/cpu/elementwise.h"
+#include "kernels/cuda/elementwise.h"
+#include "kernels/cuda/elementwise.h"
 #include "tensor/view.h"
 
 namespace vigt {
@@ -20,6 +24,27 @@ namespace {
 
 Tensor scalar_like(double v, const Tensor& like) { return full({}, v, like.dtype(), like.device()); }
 
+// sum_to(gy * other, shape) (other undefined: sum_to(gy, shape)) in one pass, without the product as a
+// temporary, when `shape` is gy's trailing dims (a row-broadcast operand: a bias, a LayerScale gamma);
+// undefined when the layouts do not allow it (the caller then takes the general path).
+Tensor sum_rows_to(const Tensor& gy, const Tensor& other, const Shape& shape) {
+  if (gy.device() != Device::cpu || (other.defined() && (other.shape() != gy.shape() || other.device() != Device::cpu))) return Tensor();
+  size_t lead = 0;
+  while (lead < shape.size() && shape[lead] == 1) ++lead;
+  const Shape tail(shape.begin() + int64_t(lead), shape.end());
+  if (tail.empty() || tail.size() >= size_t(gy.dim()) || !std::equal(tail.begin(), tail.end(), gy.shape().end() - int64_t(tail.size())))
+    return Tensor();
+  const int64_t cols = shape_numel(tail), rows = cols == 0 ? 0 : gy.numel() / cols;
+  if (rows == 0) return Tensor();
+  auto as_rows = [&](const Tensor& t) { return view::view_strides(t, {rows, cols}) ? view::reshape_view(t, {rows, cols}) : Tensor(); };
+  const Tensor g2 = as_rows(gy);
+  const Tensor o2 = other.defined() ? as_rows(other) : Tensor();
+  if (!g2.defined() || (other.defined() && !o2.defined()) || !cpu::column_sums_supported(g2, o2)) return Tensor();
+  Tensor out = empty({cols}, gy.dtype(), gy.device());
+  cpu::column_sums(g2, o2, out);
+  return view::reshape_view(out, shape);
+}
+
 // --- unary --------------------------------------------------------------------------------------
 
 struct UnaryBackward final : Node {
@@ -31,7 +56,8 @@ struct UnaryBackward final : Node {
   std::vector<Tensor> apply(std::vector<Tensor> g) override {
     const Tensor& xv = x.unpack(name());
     Tensor gx = empty(xv.shape(), xv.dtype(), xv.device());
-    cpu::unary_backward(op, g[0], xv, y.unpack(name()), gx);
+    if (xv.device() == Device::cuda) cuda::unary_backward(op, g[0], xv, y.unpack(name()), gx);
+    else cpu::unary_backward(op, g[0], xv, y.unpack(name()), gx);
     return {gx};
   }
 };
@@ -39,10 +65,11 @@ struct UnaryBackward final : Node {
 Tensor unary_op(UnaryOp op, const Tensor& x) {
   profile::ProfileScope scope("elementwise");
   const char* name = cpu::unary_name(op);
-  ops_detail::common_device(name, {&x});
+  const Device dev = ops_detail::device_of(name, {&x});
   ops_detail::floating(name, x);
   Tensor y = empty(x.shape(), x.dtype(), x.device());
-  cpu::unary(op, x, y);
+  if (dev == Device::cuda) cuda::unary(op, x, y);
+  else cpu::unary(op, x, y);
   if (autograd::needs_grad({x})) autograd::record(std::make_shared<UnaryBackward>(op, x, y), {x}, {y});
   return y;
 }
@@ -68,16 +95,17 @@ struct BinaryBackward final : Node {
     Tensor ga, gb;
     switch (op) {
       case BinaryOp::add:
-        if (a_needs) ga = sum_to(gy, sa);
-        if (b_needs) gb = sum_to(gy, sb);
+        if (a_needs && !(ga = sum_rows_to(gy, Tensor(), sa)).defined()) ga = sum_to(gy, sa);
+        if (b_needs && !(gb = sum_rows_to(gy, Tensor(), sb)).defined()) gb = sum_to(gy, sb);
         break;
       case BinaryOp::sub:
         if (a_needs) ga = sum_to(gy, sa);
         if (b_needs) gb = sum_to(neg(gy), sb);
         break;
       case BinaryOp::mul:
-        if (a_needs) ga = sum_to(mul(gy, b.unpack(name())), sa);
-        if (b_needs) gb = sum_to(mul(gy, a.unpack(name())), sb);
+        // A row-broadcast factor (LayerScale's gamma) gets its gradient as column sums of gy * other.
+        if (a_needs && !(ga = sum_rows_to(gy, b.unpack(name()), sa)).defined()) ga = sum_to(mul(gy, b.unpack(name())), sa);
+        if (b_needs && !(gb = sum_rows_to(gy, a.unpack(name()), sb)).defined()) gb = sum_to(mul(gy, a.unpack(name())), sb);
         break;
       case BinaryOp::div: {
         const Tensor& bv = b.unpack(name());
@@ -103,7 +131,7 @@ struct BinaryBackward final : Node {
         // a wins where it is strictly better; ties give each side half.
         Tensor a_wins = op == BinaryOp::maximum ? gt(av, bv) : lt(av, bv);
         Tensor tie = eq(av, bv);
-        Tensor zero = zeros({}, gy.dtype());
+        Tensor zero = zeros({}, gy.dtype(), gy.device());
         Tensor half = mul(gy, 0.5);
         if (a_needs) ga = sum_to(where(a_wins, gy, where(tie, half, zero)), sa);
         if (b_needs) gb = sum_to(where(a_wins, zero, where(tie, half, gy)), sb);
@@ -117,22 +145,24 @@ struct BinaryBackward final : Node {
 Tensor binary_op(BinaryOp op, const Tensor& a, const Tensor& b) {
   profile::ProfileScope scope("elementwise");
   const char* name = cpu::binary_name(op);
-  ops_detail::common_device(name, {&a, &b});
+  const Device dev = ops_detail::device_of(name, {&a, &b});
   ops_detail::same_dtype(name, a, b);
   ops_detail::floating(name, a);
   const Shape shape = view::broadcast_shapes(a.shape(), b.shape(), name);
   Tensor out = empty(shape, a.dtype(), a.device());
-  cpu::binary(op, view::expand(a, shape), view::expand(b, shape), out);
+  if (dev == Device::cuda) cuda::binary(op, view::expand(a, shape), view::expand(b, shape), out);
+  else cpu::binary(op, view::expand(a, shape), view::expand(b, shape), out);
   if (autograd::needs_grad({a, b})) autograd::record(std::make_shared<BinaryBackward>(op, a, b, out), {a, b}, {out});
   return out;
 }
 
 Tensor compare_op(cpu::CompareOp op, const Tensor& a, const Tensor& b) {
-  ops_detail::common_device("compare", {&a, &b});
+  const Device dev = ops_detail::device_of("compare", {&a, &b});
   ops_detail::same_dtype("compare", a, b);
   const Shape shape = view::broadcast_shapes(a.shape(), b.shape(), "compare");
   Tensor out = empty(shape, DType::u8, a.device());
-  cpu::compare(op, view::expand(a, shape), view::expand(b, shape), out);
+  if (dev == Device::cuda) cuda::compare(op, view::expand(a, shape), view::expand(b, shape), out);
+  else cpu::compare(op, view::expand(a, shape), view::expand(b, shape), out);
   return out;
 }
 
@@ -152,7 +182,8 @@ struct ClampBackward final : Node {
   std::vector<Tensor> apply(std::vector<Tensor> g) override {
     const Tensor& xv = x.unpack(name());
     Tensor gx = empty(xv.shape(), xv.dtype(), xv.device());
-    cpu::clamp_backward(g[0], xv, lo, hi, gx);
+    if (xv.device() == Device::cuda) cuda::clamp_backward(g[0], xv, lo, hi, gx);
+    else cpu::clamp_backward(g[0], xv, lo, hi, gx);
     return {gx};
   }
 };
@@ -205,26 +236,33 @@ Tensor pow(const Tensor& a, double exponent) { return pow(a, scalar_like(exponen
 Tensor rsub(double a, const Tensor& b) { return sub(scalar_like(a, b), b); }
 
 Tensor clamp(const Tensor& x, double lo, double hi) {
-  ops_detail::common_device("clamp", {&x});
+  const Device dev = ops_detail::device_of("clamp", {&x});
   ops_detail::floating("clamp", x);
   if (lo > hi) throw std::invalid_argument("clamp: lo > hi");
   Tensor y = empty(x.shape(), x.dtype(), x.device());
-  cpu::clamp(x, lo, hi, y);
+  if (dev == Device::cuda) cuda::clamp(x, lo, hi, y);
+  else cpu::clamp(x, lo, hi, y);
   if (autograd::needs_grad({x})) autograd::record(std::make_shared<ClampBackward>(x, lo, hi), {x}, {y});
   return y;
 }
 
 Tensor where(const Tensor& cond, const Tensor& a, const Tensor& b) {
-  ops_detail::common_device("where", {&cond, &a, &b});
+  const Device dev = ops_detail::device_of("where", {&cond, &a, &b});
   ops_detail::same_dtype("where", a, b);
   const Shape shape = view::broadcast_shapes(view::broadcast_shapes(cond.shape(), a.shape(), "where"), b.shape(), "where");
   Tensor out = empty(shape, a.dtype(), a.device());
   Tensor c = view::expand(cond, shape);
-  cpu::where(c, view::expand(a, shape), view::expand(b, shape), out);
+  if (dev == Device::cuda) cuda::where(c, view::expand(a, shape), view::expand(b, shape), out);
+  else cpu::where(c, view::expand(a, shape), view::expand(b, shape), out);
   if (autograd::needs_grad({a, b})) {
     // Save the mask in u8 at the broadcast shape so backward needs no conversion.
     Tensor mask = c;
-    if (cond.dtype() != DType::u8) { mask = empty(shape, DType::u8); cpu::compare(cpu::CompareOp::ne, c, view::expand(zeros({}, cond.dtype()), shape), mask); }
+    if (cond.dtype() != DType::u8) {
+      mask = empty(shape, DType::u8, dev);
+      const Tensor zero = view::expand(zeros({}, cond.dtype(), dev), shape);
+      if (dev == Device::cuda) cuda::compare(cpu::CompareOp::ne, c, zero, mask);
+      else cpu::compare(cpu::CompareOp::ne, c, zero, mask);
+    }
     autograd::record(std::make_shared<WhereBackward>(mask, a.requires_grad(), b.requires_grad()), {cond, a, b}, {out});
   }
   return out;
@@ -242,16 +280,18 @@ void add_(const Tensor& a, const Tensor& b) { axpy_(a, 1.0, b); }
 
 void axpy_(const Tensor& a, double alpha, const Tensor& b) {
   check_inplace("axpy_", a);
-  ops_detail::common_device("axpy_", {&a, &b});
+  const Device dev = ops_detail::device_of("axpy_", {&a, &b});
   ops_detail::same_dtype("axpy_", a, b);
-  cpu::axpby(1.0, a, alpha, view::expand(b, a.shape()), a);
+  if (dev == Device::cuda) cuda::axpby(1.0, a, alpha, view::expand(b, a.shape()), a);
+  else cpu::axpby(1.0, a, alpha, view::expand(b, a.shape()), a);
   a.bump_version();
 }
 
 void mul_(const Tensor& a, double s) {
   check_inplace("mul_", a);
-  ops_detail::common_device("mul_", {&a});
-  cpu::binary(BinaryOp::mul, a, view::expand(scalar_like(s, a), a.shape()), a);
+  const Device dev = ops_detail::device_of("mul_", {&a});
+  if (dev == Device::cuda) cuda::binary(BinaryOp::mul, a, view::expand(scalar_like(s, a), a.shape()), a);
+  else cpu::binary(BinaryOp::mul, a, view::expand(scalar_like(s, a), a.shape()), a);
   a.bump_version();
 }
 

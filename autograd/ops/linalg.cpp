@@ -15,7 +15,9 @@
 #include "autograd/ops/reduce.h"
 #include "autograd/ops/view_ops.h"
 #include "autograd/saved_tensor.h"
+#include "kernels/cpu/elementwise.h"
 #include "kernels/cpu/gemm.h"
+#include "kernels/cuda/linalg.h"
 #include "tensor/strided_loop.h"
 #include "tensor/view.h"
 
@@ -91,6 +93,7 @@ void bmm_typed(Tensor a, Tensor b, const Tensor& c, T beta) {
 
 void bmm_into(const Tensor& a, const Tensor& b, const Tensor& c, double beta) {
   if (shape_numel(c.shape()) == 0) return;
+  if (c.device() == Device::cuda) return cuda::bmm(a, b, c, beta);
   VIGT_DISPATCH_FLOATING(a.dtype(), "matmul", [&] { bmm_typed<scalar_t>(a, b, c, scalar_t(beta)); });
 }
 
@@ -103,7 +106,7 @@ Tensor as_2d(const Tensor& t) {
 }
 
 void check_matmul_inputs(const char* op, const Tensor& a, const Tensor& b) {
-  ops_detail::common_device(op, {&a, &b});
+  ops_detail::device_of(op, {&a, &b});
   ops_detail::same_dtype(op, a, b);
   ops_detail::floating(op, a);
 }
@@ -160,7 +163,14 @@ struct LinearBackward final : Node {
       gw = empty(wv.shape(), wv.dtype(), wv.device());
       bmm_into(view::transpose(g2, 0, 1), as_2d(xv), gw, 0.0);  // [out, M] @ [M, in]
     }
-    if (b_needs) gb = sum(g2, {0});
+    if (b_needs) {  // column sums of g straight from the kernel (the general reduce walks g column by column)
+      if (g2.device() == Device::cpu && cpu::column_sums_supported(g2, Tensor())) {
+        gb = empty({g2.shape()[1]}, g2.dtype(), g2.device());
+        cpu::column_sums(g2, Tensor(), gb);
+      } else {
+        gb = sum(g2, {0});
+      }
+    }
     return {gx, gw, gb};
   }
 };
@@ -212,7 +222,7 @@ Tensor linear(const Tensor& x, const Tensor& w, const Tensor& b) {
     throw std::invalid_argument("linear: x " + shape_str(x.shape()) + " does not end in in_features = " + std::to_string(w.shape()[1]) + " of weight " + shape_str(w.shape()));
   const int64_t out = w.shape()[0];
   if (b.defined()) {
-    ops_detail::common_device("linear", {&x, &b});
+    ops_detail::device_of("linear", {&x, &b});
     ops_detail::same_dtype("linear", x, b);
     if (b.dim() != 1 || b.shape()[0] != out)
       throw std::invalid_argument("linear: bias " + shape_str(b.shape()) + " must be [" + std::to_string(out) + "] for weight " + shape_str(w.shape()));

@@ -1,7 +1,14 @@
 #include "kernels/cpu/elementwise.h"
 
-#include <cmath>
+#include <omp.h>
 
+#include <algorithm>
+#include <cmath>
+#include <string>
+#include <type_traits>
+
+#include "kernels/cpu/cpu_features.h"
+#include "kernels/cpu/elementwise_internal.h"
 #include "tensor/strided_loop.h"
 #include "tensor/view.h"
 
@@ -102,6 +109,16 @@ const char* binary_name(BinaryOp op) {
 
 void unary(UnaryOp op, const Tensor& x, const Tensor& out) {
   check_same_shape(unary_name(op), {&x, &out});
+  if (op == UnaryOp::gelu && x.dtype() == DType::f32 && active_isa() == Isa::avx512) {
+    // Unit-stride runs through the 16-lane polynomial, anything else through libm.
+    for_each_strided(out.shape(), {&out.strides(), &x.strides()}, std::tuple<float*, float*>{out.data<float>(), x.data<float>()},
+                     [](auto p, int64_t n, auto s) {
+                       auto [o, a] = p;
+                       if (s[0] == 1 && s[1] == 1) return elementwise_detail::gelu_avx512(a, o, n);
+                       for (int64_t i = 0; i < n; ++i) o[i * s[0]] = Unary<float>::forward(UnaryOp::gelu, a[i * s[1]]);
+                     });
+    return;
+  }
   VIGT_DISPATCH_FLOATING(x.dtype(), unary_name(op), [&] {
     for_each_strided(out.shape(), {&out.strides(), &x.strides()}, std::tuple<scalar_t*, scalar_t*>{out.data<scalar_t>(), x.data<scalar_t>()},
                      [op](auto p, int64_t n, auto s) {
@@ -113,6 +130,17 @@ void unary(UnaryOp op, const Tensor& x, const Tensor& out) {
 
 void unary_backward(UnaryOp op, const Tensor& grad_y, const Tensor& x, const Tensor& y, const Tensor& grad_x) {
   check_same_shape(unary_name(op), {&grad_y, &x, &y, &grad_x});
+  if (op == UnaryOp::gelu && x.dtype() == DType::f32 && active_isa() == Isa::avx512) {
+    for_each_strided(grad_x.shape(), {&grad_x.strides(), &grad_y.strides(), &x.strides()},
+                     std::tuple<float*, float*, float*>{grad_x.data<float>(), grad_y.data<float>(), x.data<float>()},
+                     [](auto p, int64_t n, auto s) {
+                       auto [gx, gy, xv] = p;
+                       if (s[0] == 1 && s[1] == 1 && s[2] == 1) return elementwise_detail::gelu_backward_avx512(gy, xv, gx, n);
+                       for (int64_t i = 0; i < n; ++i)
+                         gx[i * s[0]] = gy[i * s[1]] * Unary<float>::derivative(UnaryOp::gelu, xv[i * s[2]], 0.0f);
+                     });
+    return;
+  }
   VIGT_DISPATCH_FLOATING(x.dtype(), unary_name(op), [&] {
     for_each_strided(grad_x.shape(), {&grad_x.strides(), &grad_y.strides(), &x.strides(), &y.strides()},
                      std::tuple<scalar_t*, scalar_t*, scalar_t*, scalar_t*>{grad_x.data<scalar_t>(), grad_y.data<scalar_t>(), x.data<scalar_t>(), y.data<scalar_t>()},
@@ -218,6 +246,61 @@ void axpby(double alpha, const Tensor& a, double beta, const Tensor& b, const Te
                        auto [o, x, y] = p;
                        for (int64_t i = 0; i < n; ++i) o[i * s[0]] = al * x[i * s[1]] + be * y[i * s[2]];
                      });
+  });
+}
+
+namespace {
+
+// Columns [j0, j1) of column_sums; the portable loop and the SIMD one add the same double values (a
+// product of two floats is exact in double) in the same row order, so they agree bitwise.
+template <typename T>
+void column_block(int64_t rows, int64_t j0, int64_t j1, const T* a, int64_t lda, const T* b, int64_t ldb, T* out) {
+  if constexpr (std::is_same_v<T, float>) {
+    if (active_isa() == Isa::avx512) return elementwise_detail::column_sums_avx512(rows, j0, j1, a, lda, b, ldb, out);
+  }
+  double acc[64] = {};
+  for (int64_t i = 0; i < rows; ++i) {
+    const T* ar = a + i * lda;
+    if (b) {
+      const T* br = b + i * ldb;
+      for (int64_t j = j0; j < j1; ++j) acc[j - j0] += double(ar[j]) * double(br[j]);
+    } else {
+      for (int64_t j = j0; j < j1; ++j) acc[j - j0] += double(ar[j]);
+    }
+  }
+  for (int64_t j = j0; j < j1; ++j) out[j] = T(acc[j - j0]);
+}
+
+template <typename T>
+void column_sums_typed(int64_t rows, int64_t cols, const T* a, int64_t lda, const T* b, int64_t ldb, T* out) {
+  // Column blocks of 64 (the SIMD pass width) are the unit of work: whole columns per thread.
+  const int64_t blocks = (cols + 63) / 64;
+  if (rows * cols >= kParallelGrain && blocks > 1 && !omp_in_parallel()) {
+#pragma omp parallel for schedule(static)
+    for (int64_t blk = 0; blk < blocks; ++blk) column_block(rows, blk * 64, std::min(cols, blk * 64 + 64), a, lda, b, ldb, out);
+  } else {
+    for (int64_t blk = 0; blk < blocks; ++blk) column_block(rows, blk * 64, std::min(cols, blk * 64 + 64), a, lda, b, ldb, out);
+  }
+}
+
+}  // namespace
+
+bool column_sums_supported(const Tensor& a, const Tensor& b) {
+  auto ok = [&](const Tensor& t) { return t.dim() == 2 && (t.strides()[1] == 1 || t.shape()[1] == 1) && t.shape() == a.shape() && t.dtype() == a.dtype(); };
+  return (a.dtype() == DType::f32 || a.dtype() == DType::f64) && ok(a) && (!b.defined() || ok(b));
+}
+
+void column_sums(const Tensor& a, const Tensor& b, const Tensor& out) {
+  if (!column_sums_supported(a, b))
+    throw std::invalid_argument("kernels/cpu/elementwise.cpp: column_sums needs 2-D operands of one shape and dtype with unit column stride, got " +
+                                shape_str(a.shape()) + (b.defined() ? " and " + shape_str(b.shape()) : std::string()));
+  const int64_t rows = a.shape()[0], cols = a.shape()[1];
+  if (out.dim() != 1 || out.shape()[0] != cols || out.dtype() != a.dtype() || (cols > 1 && out.strides()[0] != 1))
+    throw std::invalid_argument("kernels/cpu/elementwise.cpp: column_sums output must be a contiguous [" + std::to_string(cols) + "], got " + shape_str(out.shape()));
+  if (cols == 0) return;
+  const int64_t lda = a.strides()[0], ldb = b.defined() ? b.strides()[0] : 0;
+  VIGT_DISPATCH_FLOATING(a.dtype(), "column_sums", [&] {
+    column_sums_typed<scalar_t>(rows, cols, a.data<scalar_t>(), lda, b.defined() ? b.data<scalar_t>() : nullptr, ldb, out.data<scalar_t>());
   });
 }
 

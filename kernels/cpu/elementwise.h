@@ -38,4 +38,12 @@ void where(const Tensor& cond, const Tensor& a, const Tensor& b, const Tensor& o
 // out = alpha * a + beta * b (the workhorse of gradient accumulation and optimizers).
 void axpby(double alpha, const Tensor& a, double beta, const Tensor& b, const Tensor& out);
 
+// Column sums, the backward of a row-broadcast add or multiply (bias and LayerScale gradients):
+//   out[j] = sum_i a[i, j] * b[i, j]   (b undefined: sum_i a[i, j]),
+// a and b: 2-D [rows, cols] views with unit column stride (any row stride); out: [cols], contiguous, of
+// a's dtype (f32/f64). Accumulated in double, in row order, one column per thread, so the result does
+// not depend on the thread count. Throws on other layouts (callers fall back to reduce()).
+void column_sums(const Tensor& a, const Tensor& b, const Tensor& out);
+bool column_sums_supported(const Tensor& a, const Tensor& b);
+
 }  // namespace vigt::cpu
