@@ -1,4 +1,4 @@
-// Derivation: docs/derivations/conv.md
+// Derivation: docs/derivations/conv2d.md
 #include "autograd/profile.h"
 #include "autograd/ops/conv.h"
 

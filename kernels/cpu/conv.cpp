@@ -9,7 +9,7 @@
 // only by the rows of its own channel), each in a fixed (ki, kj, oy, ox) order: deterministic, no
 // atomics. conv_transpose2d is conv2d's input-gradient with the roles swapped: its forward is
 // "W^T x then col2im" and its backward is "im2col then W x" - the same two helpers.
-// Derivation: docs/derivations/conv.md
+// Derivation: docs/derivations/conv2d.md
 #include "kernels/cpu/conv.h"
 
 #include <omp.h>
