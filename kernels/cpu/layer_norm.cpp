@@ -4,7 +4,10 @@
 
 #include <algorithm>
 #include <cmath>
+#include <type_traits>
 
+#include "kernels/cpu/cpu_features.h"
+#include "kernels/cpu/layer_norm_internal.h"
 #include "kernels/cpu/row_loop.h"
 
 namespace vigt::cpu {
@@ -39,10 +42,16 @@ void forward_typed(const Tensor& x, const Tensor& w, const Tensor& b, double eps
   const T* wp = w.defined() ? w.data<T>() : nullptr;
   const T* bp = b.defined() ? b.data<T>() : nullptr;
   const int64_t sw = w.defined() ? w.strides()[0] : 0, sb = b.defined() ? b.strides()[0] : 0;
+  bool simd = false;
+  if constexpr (std::is_same_v<T, float>)
+    simd = active_isa() == Isa::avx512 && sx == 1 && sy == 1 && (!wp || sw == 1) && (!bp || sb == 1);
   parallel_rows(plan.rows, n, [&](int64_t r) {
     const auto off = plan.offsets(r);
     const T* xr = xp + off[0];
     T* yr = yp + off[1];
+    if constexpr (std::is_same_v<T, float>) {
+      if (simd) return layer_norm_detail::forward_row_avx512(xr, n, wp, bp, eps, yr, mp + r, rp + r);
+    }
     double s = 0;
     for (int64_t i = 0; i < n; ++i) s += double(xr[i * sx]);
     const double mu = s / double(n);
@@ -78,6 +87,9 @@ void backward_typed(const Tensor& g, const Tensor& x, const Tensor& w, const Ten
   const T* wp = w.defined() ? w.data<T>() : nullptr;
   const int64_t sw = w.defined() ? w.strides()[0] : 0;
 
+  bool simd = false;
+  if constexpr (std::is_same_v<T, float>) simd = active_isa() == Isa::avx512 && sg == 1 && sx == 1 && sgx == 1 && (!wp || sw == 1);
+
   // Pass 1: dx, one row per iteration.
   parallel_rows(plan.rows, n, [&](int64_t r) {
     const auto off = plan.offsets(r);
@@ -85,6 +97,9 @@ void backward_typed(const Tensor& g, const Tensor& x, const Tensor& w, const Ten
     const T* xr = xp + off[1];
     T* gxr = gxp + off[2];
     const T mu = mp[r], rs = rp[r];
+    if constexpr (std::is_same_v<T, float>) {
+      if (simd) return layer_norm_detail::backward_row_avx512(gr, xr, n, wp, mu, rs, gxr);
+    }
     double sum_d = 0, sum_dx = 0;
     for (int64_t i = 0; i < n; ++i) {
       const T xhat = (xr[i * sx] - mu) * rs;
@@ -107,8 +122,25 @@ void backward_typed(const Tensor& g, const Tensor& x, const Tensor& w, const Ten
   T* gbp = gb.defined() ? gb.data<T>() : nullptr;
   const int64_t sgw = gw.defined() ? gw.strides()[0] : 0, sgb = gb.defined() ? gb.strides()[0] : 0;
   const int64_t blocks = (n + kBlock - 1) / kBlock;
+  // The SIMD column pass needs rows at a fixed distance (one outer dim, or dims that merge into one).
+  int64_t ldg = 0, ldx = 0;
+  bool simd_cols = false;
+  if constexpr (std::is_same_v<T, float>) {
+    if (simd && (!gwp || sgw == 1) && (!gbp || sgb == 1) && plan.rows > 1) {
+      const auto o1 = plan.offsets(1);
+      ldg = o1[0], ldx = o1[1];
+      simd_cols = true;
+      for (int64_t r = 2; r < plan.rows && simd_cols; ++r) {
+        const auto o = plan.offsets(r);
+        simd_cols = o[0] == r * ldg && o[1] == r * ldx;
+      }
+    }
+  }
   parallel_rows(blocks, plan.rows * kBlock, [&](int64_t blk) {
     const int64_t c0 = blk * kBlock, c1 = std::min(n, c0 + kBlock);
+    if constexpr (std::is_same_v<T, float>) {
+      if (simd_cols) return layer_norm_detail::weight_grads_avx512(plan.rows, c0, c1, gp, ldg, xp, ldx, mp, rp, gwp, gbp);
+    }
     double acc_w[kBlock] = {}, acc_b[kBlock] = {};
     for (int64_t r = 0; r < plan.rows; ++r) {
       const auto off = plan.offsets(r);
