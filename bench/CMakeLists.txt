@@ -57,3 +57,8 @@ vigt_bench(bench_attention SOURCES bench_attention.cpp DEPS vigt_autograd OpenMP
 vigt_bench(bench_vit_block SOURCES bench_vit_block.cpp DEPS vigt_nn OpenMP::OpenMP_CXX)
 vigt_bench(bench_render SOURCES bench_render.cpp DEPS vigt_apps)
 target_compile_definitions(bench_render PRIVATE VIGT_CONFIGS_DIR="${PROJECT_SOURCE_DIR}/configs")
+vigt_bench(bench_conv SOURCES bench_conv.cpp DEPS vigt_kernels_cpu OpenMP::OpenMP_CXX)
+if(TARGET vigt_dnnl)
+  target_link_libraries(bench_conv PRIVATE vigt_dnnl)
+  target_compile_definitions(bench_conv PRIVATE VIGT_HAVE_DNNL=1)
+endif()

@@ -178,6 +178,30 @@ Tensor read_lidar_sweep(const fs::path& path) {
   return raw;
 }
 
+std::vector<int64_t> rig_slots(const Frame& frame) {
+  const int64_t C = int64_t(frame.cameras.size());
+  std::vector<double> heading(static_cast<size_t>(C), 0.0);
+  for (int64_t c = 0; c < C; ++c) {
+    // The optical axis is the camera's +z; its ego-frame direction is the third column of R.
+    const Tensor T = contiguous_copy(frame.cameras[size_t(c)].cam_to_ego);
+    const double* m = T.data<double>();
+    heading[size_t(c)] = std::atan2(m[1 * 4 + 2], m[0 * 4 + 2]);
+  }
+  const int64_t front = frame.front_camera_idx >= 0 ? frame.front_camera_idx : 0;
+  std::vector<double> turn(static_cast<size_t>(C));
+  for (int64_t c = 0; c < C; ++c) {
+    double d = heading[size_t(c)] - heading[size_t(front)];
+    while (d < 0) d += 2 * M_PI;
+    while (d >= 2 * M_PI) d -= 2 * M_PI;
+    turn[size_t(c)] = c == front ? -1.0 : d;  // the front camera first, even if another looks the same way
+  }
+  std::vector<int64_t> order(static_cast<size_t>(C)), slots(static_cast<size_t>(C));
+  for (int64_t c = 0; c < C; ++c) order[size_t(c)] = c;
+  std::stable_sort(order.begin(), order.end(), [&](int64_t a, int64_t b) { return turn[size_t(a)] < turn[size_t(b)]; });
+  for (int64_t k = 0; k < C; ++k) slots[size_t(order[size_t(k)])] = k;
+  return slots;
+}
+
 int64_t Frame::camera_index(const std::string& channel) const {
   for (size_t i = 0; i < cameras.size(); ++i)
     if (cameras[i].channel == channel) return int64_t(i);

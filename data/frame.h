@@ -101,4 +101,11 @@ Tensor rigid_inverse(const Tensor& transform);
 // and det R > 0. Returns an empty string when fine, else what is wrong.
 std::string rigid_problem(const Tensor& transform, double tolerance = 1e-5);
 
+// Each camera's place in the rig order: 0 for the front camera, then counter-clockwise (to the
+// left) around the car, ranked by the heading of its optical axis. It gives the optional
+// camera-slot embedding (domain.md 5.11) one convention across rigs whose files list cameras in
+// different orders; only the ranks reach the model, never an angle or a calibration value.
+// Without a front camera, slot 0 is the camera listed first.
+std::vector<int64_t> rig_slots(const Frame& frame);
+
 }  // namespace vigt::data

@@ -9,13 +9,15 @@
 #include "autograd/ops/elementwise.h"
 #include "kernels/cpu/adamw.h"
 #include "kernels/cpu/reduce.h"
+#include "kernels/cuda/adamw.h"
+#include "kernels/cuda/reduce.h"
 
 namespace vigt::nn {
 
 namespace {
 bool is_no_decay(const std::string& name, const Tensor& t) {
   if (t.dim() <= 1) return true;
-  for (const char* token : {"cls_token", "mask_token", "pos_embed", "bev_queries"})
+  for (const char* token : {"cls_token", "mask_token", "pos_embed", "bev_queries", "slot_embed"})
     if (name.find(token) != std::string::npos) return true;
   return false;
 }
@@ -44,14 +46,20 @@ void AdamW::step(double lr) {
   NoGradGuard no_grad;
   ++steps_;
   const cpu::AdamWStep base{lr, config_.beta1, config_.beta2, config_.eps, 0.0, steps_};
+  std::vector<cuda::AdamWTensors> on_gpu;  // every device parameter in one fused launch
   for (Slot& s : slots_) {
     Tensor g = s.param.grad();
     if (!g.defined()) continue;
     if (!g.is_contiguous()) g = contiguous_copy(g);
+    if (s.param.device() == Device::cuda) {
+      on_gpu.push_back({s.param, g, s.exp_avg, s.exp_avg_sq, s.weight_decay});
+      continue;
+    }
     cpu::AdamWStep st = base;
     st.weight_decay = s.weight_decay;
     cpu::adamw_update(st, s.param, g, s.exp_avg, s.exp_avg_sq);
   }
+  if (!on_gpu.empty()) cuda::adamw_update_multi(base, on_gpu);
 }
 
 void AdamW::zero_grad() {
@@ -94,7 +102,7 @@ double WarmupCosine::lr(int64_t step) const {
 double grad_norm(const std::vector<Tensor>& params) {
   double total = 0;  // in double: a sum of ~4e8 squares (paper config) in f32 would lose digits
   for (const Tensor& p : params)
-    if (p.grad().defined()) total += cpu::sum_of_squares(p.grad());
+    if (p.grad().defined()) total += p.grad().device() == Device::cuda ? cuda::sum_of_squares(p.grad()) : cpu::sum_of_squares(p.grad());
   return std::sqrt(total);
 }
 

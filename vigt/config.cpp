@@ -54,6 +54,7 @@ ViGTConfig ViGTConfig::from_json_text(const std::string& text, const std::string
   if (root.contains("name")) c.name = root["name"].get<std::string>();
   if (root.contains("image_short_side")) c.image_short_side = root["image_short_side"].get<int64_t>();
   if (root.contains("camera_token_queries")) c.camera_token_queries = root["camera_token_queries"].get<bool>();
+  if (root.contains("camera_slot_embedding")) c.camera_slot_embedding = root["camera_slot_embedding"].get<bool>();
   if (root.contains("vigt_hf_config")) {
     Reader r{root["vigt_hf_config"], source + ": vigt_hf_config", {}};
     r.ignore("backbone_model_name");

@@ -48,6 +48,9 @@ struct ViGTConfig {
   // hands the updated tokens on to the next projector. With use_sa off they cannot change the BEV
   // output (each query is processed alone), so they are off by default and kept only for parity.
   bool camera_token_queries = false;
+  // Not in the release: a learned embedding per camera slot in rig order (domain.md 5.11), so a
+  // small model need not infer each view's heading from content. Calibration-free: only the order.
+  bool camera_slot_embedding = false;
   std::string name = "paper";
 
   // Reads a config file (ours in configs/, or a fixture's config.json); unknown keys inside the

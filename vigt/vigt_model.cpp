@@ -1,6 +1,7 @@
 #include "vigt/vigt_model.h"
 
 #include "autograd/ops/ops.h"
+#include "nn/init.h"
 
 namespace vigt::model {
 
@@ -11,6 +12,10 @@ ViGT::ViGT(const ViGTConfig& c, uint64_t seed) : config(c) {
   for (int64_t p = 0; p < c.cam2bev_num_layers; ++p) projectors->append(std::make_shared<BevProjector>(c, gen));
   dpt = register_module_at("model.encoder.latent_decoder.dpt", std::make_shared<DptHead>(c, gen));
   decoder = register_module_at("model.decoder", std::make_shared<ImplicitDecoder>(c, gen));
+  if (c.camera_slot_embedding) {  // drawn last, so every release parameter keeps its initial value
+    camera_slot_embed = register_parameter("camera_slot_embed", empty({kMaxCameraSlots, c.cam2bev_input_channels}));
+    nn::init::trunc_normal_(camera_slot_embed, 0, 0.02, -2, 2, gen);
+  }
 }
 
 Tensor ViGT::pad_sequences(const std::vector<Tensor>& seqs, Tensor* key_padding_mask) {
@@ -78,6 +83,18 @@ Tensor ViGT::encode(const std::vector<CameraSet>& batch, EncodeTrace* trace) con
         for (size_t k = 0; k < g.size(); ++k) cam_tokens[l][g[k]] = select(taps.layers[l], 0, int64_t(k));  // [L, E]
     }
     for (int64_t l = 0; l < n_layers; ++l) per_layer[l].push_back(C == 1 ? cam_tokens[l][0] : concat(cam_tokens[l], 0));  // [sum L_c, E]
+    if (camera_slot_embed.defined()) {
+      if (int64_t(s.slots.size()) != C)
+        throw std::invalid_argument("ViGT::encode: the camera-slot embedding needs a slot per camera (CameraSet::slots, data::rig_slots)");
+      std::vector<double> token_slot;
+      for (int64_t c = 0; c < C; ++c) {
+        if (s.slots[c] < 0 || s.slots[c] >= kMaxCameraSlots)
+          throw std::invalid_argument("ViGT::encode: camera slot " + std::to_string(s.slots[c]) + " outside [0, " + std::to_string(kMaxCameraSlots) + ")");
+        token_slot.insert(token_slot.end(), size_t(cam_tokens[0][c].size(0)), double(s.slots[c]));
+      }
+      Tensor slot_rows = index_select(camera_slot_embed, 0, from_vector(token_slot, {int64_t(token_slot.size())}, DType::i64));  // [sum L_c, E]
+      for (int64_t l = 0; l < n_layers; ++l) per_layer[l].back() = add(per_layer[l].back(), slot_rows);               // [sum L_c, E]
+    }
     if (config.camera_token_queries) {
       std::vector<Tensor> cls;
       for (int64_t c = 0; c < C; ++c) cls.push_back(narrow(cam_tokens[n_layers - 1][c], 0, cam_tokens[n_layers - 1][c].size(0) - 1, 1));  // [1, E]

@@ -24,6 +24,9 @@ namespace vigt::model {
 struct CameraSet {
   std::vector<Tensor> images;
   int64_t front_index = -1;
+  // Per image, its rig slot (data::rig_slots: 0 = front, then counter-clockwise); read only by a
+  // model with the camera-slot embedding, which refuses a set without them.
+  std::vector<int64_t> slots;
   // From a stack [C, 3, H, W] of same-size images.
   static CameraSet from_stacked(const Tensor& images, int64_t front_index);
 };
@@ -54,6 +57,10 @@ class ViGT : public nn::Module {
   std::shared_ptr<nn::ModuleList<BevProjector>> projectors;
   std::shared_ptr<DptHead> dpt;
   std::shared_ptr<ImplicitDecoder> decoder;
+  // [kMaxCameraSlots, E], added to every token of the camera in that slot, at every tapped layer
+  // (config.camera_slot_embedding; undefined otherwise, so the release's state dict is unchanged).
+  Tensor camera_slot_embed;
+  static constexpr int64_t kMaxCameraSlots = 8;
 };
 
 }  // namespace vigt::model

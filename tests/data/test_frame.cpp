@@ -2,6 +2,7 @@
 // calibration, and that the points land where the README says they do.
 #include <doctest/doctest.h>
 
+#include <algorithm>
 #include <cmath>
 #include <fstream>
 #include <map>
@@ -162,4 +163,24 @@ TEST_CASE("data/frame/real_projection_matches_readme") {
   for (char s : seen) any += s;
   MESSAGE(any << " points project into at least one camera");
   CHECK(any == 20206);
+}
+
+TEST_CASE("data/frame/rig_slots_go_counter_clockwise_from_the_front") {
+  const Frame& f = sample_frame_no_images();
+  const std::vector<int64_t> slots = rig_slots(f);
+  REQUIRE(slots.size() == f.cameras.size());
+  // Headings of the real rig (calib.json): FRONT 0, FRONT_LEFT +55, BACK_LEFT +110, BACK 180,
+  // BACK_RIGHT -110, FRONT_RIGHT -55, so going left from the front gives this order.
+  const std::vector<std::string> expected = {"CAM_FRONT", "CAM_FRONT_LEFT", "CAM_BACK_LEFT", "CAM_BACK", "CAM_BACK_RIGHT", "CAM_FRONT_RIGHT"};
+  for (size_t k = 0; k < expected.size(); ++k) {
+    const int64_t c = f.camera_index(expected[k]);
+    REQUIRE(c >= 0);
+    CHECK_MESSAGE(slots[size_t(c)] == int64_t(k), expected[k]);
+  }
+  // A listing order is not a rig order: reversing the cameras gives the same slot per camera.
+  Frame reversed = f;
+  std::reverse(reversed.cameras.begin(), reversed.cameras.end());
+  reversed.front_camera_idx = int64_t(f.cameras.size()) - 1 - f.front_camera_idx;
+  const std::vector<int64_t> rs = rig_slots(reversed);
+  for (size_t c = 0; c < f.cameras.size(); ++c) CHECK(rs[f.cameras.size() - 1 - c] == slots[c]);
 }

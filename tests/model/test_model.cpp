@@ -3,6 +3,7 @@
 #include <doctest/doctest.h>
 
 #include <fstream>
+#include <map>
 #include <nlohmann/json.hpp>
 
 #include "autograd/ops/ops.h"
@@ -98,4 +99,29 @@ TEST_CASE("model/cameras of different sizes in one sample; camera order does not
   CHECK(err <= 1e-5 * mx);  // cross-attention ignores key order (up to summation order)
   Tensor c = m.encode({CameraSet{{tall, wide2, wide}, 1}});  // another camera is the front one
   CHECK(to_vector(c) != x);
+}
+
+TEST_CASE("model/camera-slot embedding: off keeps the release's keys; on, the slot changes the output") {
+  ViGTConfig cfg = ViGTConfig::from_file(config_path("micro"));
+  ViGT plain(cfg, 4);
+  cfg.camera_slot_embedding = true;
+  ViGT slotted(cfg, 4);
+  const auto plain_params = plain.named_parameters(false), slotted_params = slotted.named_parameters(false);
+  CHECK(slotted_params.size() == plain_params.size() + 1);
+  CHECK(slotted.camera_slot_embed.shape() == Shape{ViGT::kMaxCameraSlots, cfg.cam2bev_input_channels});
+  // Drawn last: every release parameter starts with the same value with or without the embedding.
+  std::map<std::string, Tensor> slotted_by_name(slotted_params.begin(), slotted_params.end());
+  for (const auto& [name, t] : plain_params) {
+    REQUIRE(slotted_by_name.count(name) == 1);
+    CHECK_MESSAGE(to_vector(t) == to_vector(slotted_by_name[name]), name);
+  }
+  NoGradGuard no_grad;
+  Generator gen(3);
+  Tensor a = normal({3, 28, 56}, 0, 1, DType::f32, gen), b = normal({3, 28, 56}, 0, 1, DType::f32, gen);
+  CHECK_THROWS_WITH_AS(slotted.encode({CameraSet{{a, b}, 0}}), doctest::Contains("slot per camera"), std::invalid_argument);
+  CameraSet s01{{a, b}, 0, {0, 1}}, s02{{a, b}, 0, {0, 2}};
+  CHECK(to_vector(slotted.encode({s01})) != to_vector(slotted.encode({s02})));
+  CHECK(to_vector(plain.encode({s01})) == to_vector(plain.encode({s02})));  // the plain model ignores slots
+  CameraSet bad{{a, b}, 0, {0, ViGT::kMaxCameraSlots}};
+  CHECK_THROWS_WITH_AS(slotted.encode({bad}), doctest::Contains("outside"), std::invalid_argument);
 }

@@ -124,6 +124,7 @@ TrainSample make_sample(const data::Frame& frame, const SampleInfo& info, int64_
   s.info = info;
   Generator gen(mix(seed, key));
   data::ImagePreprocessor pre(short_side);
+  const std::vector<int64_t> slots = data::rig_slots(frame);
   for (int64_t c = 0; c < int64_t(frame.cameras.size()); ++c) {
     const bool is_front = c == frame.front_camera_idx;
     // Camera dropout keeps the front camera: the model's only camera-identity signal.
@@ -132,6 +133,7 @@ TrainSample make_sample(const data::Frame& frame, const SampleInfo& info, int64_
     Tensor image = pre(frame.cameras[c].image);  // [3, H, W] normalised
     if (cfg.zero_images) image = zeros(image.shape());
     s.cameras.images.push_back(image);
+    s.cameras.slots.push_back(slots[size_t(c)]);  // a dropped camera leaves its slot empty
   }
   data::QuerySet q = data::sample_queries(frame.points, frame.ray_origins, cfg.queries, seed, key, info.name);
   s.queries = q.points;

@@ -368,10 +368,12 @@ model::CameraSet frame_cameras(const data::Frame& frame, int64_t short_side, int
       if (keep[i] != frame.front_camera_idx) { keep.erase(keep.begin() + std::ptrdiff_t(i)); break; }
   }
   model::CameraSet cams;
+  const std::vector<int64_t> slots = data::rig_slots(frame);
   for (int64_t c : keep) {
     if (c == frame.front_camera_idx) cams.front_index = int64_t(cams.images.size());
     if (!frame.cameras[size_t(c)].image.defined()) throw std::runtime_error(frame.dir.string() + ": camera images were not loaded");
     cams.images.push_back(pre(frame.cameras[size_t(c)].image));
+    cams.slots.push_back(slots[size_t(c)]);
   }
   return cams;
 }
