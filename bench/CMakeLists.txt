@@ -62,3 +62,7 @@ if(TARGET vigt_dnnl)
   target_link_libraries(bench_conv PRIVATE vigt_dnnl)
   target_compile_definitions(bench_conv PRIVATE VIGT_HAVE_DNNL=1)
 endif()
+# CUDA GEMM against cuBLAS (kernels/cuda/gemm.h); needs the CUDA headers, so a CUDA build only.
+if(VIGT_HAVE_CUDA)
+  vigt_bench(bench_cuda_gemm SOURCES bench_cuda_gemm.cpp DEPS vigt_kernels_cuda)
+endif()

@@ -7,3 +7,6 @@ if(VIGT_HAVE_CUDA)
   target_compile_definitions(vigt_kernels_cuda PUBLIC VIGT_HAVE_CUDA=1)
   set_target_properties(vigt_kernels_cuda PROPERTIES CUDA_STANDARD 17 CUDA_SEPARABLE_COMPILATION OFF)
 endif()
+
+# GEMM: the sm_90a object (wgmma) and the optional cuBLAS backend.
+include(${CMAKE_CURRENT_SOURCE_DIR}/gemm.cmake)

@@ -46,6 +46,20 @@ namespace vigt::cuda {
 // The first three accept f32 and bf16 inputs (bf16 widened to f32 exactly).
 enum class GemmVariant { naive, smem_tiled, register_tiled, mma_tf32, mma_bf16, wgmma_bf16, cublas, best };
 
+constexpr const char* gemm_variant_name(GemmVariant v) {
+  switch (v) {
+    case GemmVariant::naive: return "naive";
+    case GemmVariant::smem_tiled: return "smem_tiled";
+    case GemmVariant::register_tiled: return "register_tiled";
+    case GemmVariant::mma_tf32: return "mma_tf32";
+    case GemmVariant::mma_bf16: return "mma_bf16";
+    case GemmVariant::wgmma_bf16: return "wgmma_bf16";
+    case GemmVariant::cublas: return "cublas";
+    case GemmVariant::best: return "best";
+  }
+  return "?";
+}
+
 enum class GemmEpilogue { none, bias, bias_gelu, residual, bias_residual };
 
 struct GemmParams {
@@ -81,7 +95,7 @@ void gemm(const GemmParams& p, GemmVariant variant = GemmVariant::best, CUstream
 bool gemm_supports(const GemmParams& p, GemmVariant variant);
 // The variant `best` picks for p on the current device.
 GemmVariant gemm_best_variant(const GemmParams& p);
-const char* gemm_variant_name(GemmVariant v);
 bool gemm_have_cublas();  // built with cuBLAS (VIGT_HAVE_CUBLAS)
+// A build without CUDA links kernels/cuda/stub/gemm_stub.cpp: gemm() throws CudaError, gemm_supports() is false.
 
 }  // namespace vigt::cuda
