@@ -97,6 +97,23 @@ void bmm_into(const Tensor& a, const Tensor& b, const Tensor& c, double beta) {
   VIGT_DISPATCH_FLOATING(a.dtype(), "matmul", [&] { bmm_typed<scalar_t>(a, b, c, scalar_t(beta)); });
 }
 
+// y2 [M, out] (contiguous) = x2 [M, in] @ wt [in, out] + b, with the bias added in the GEMM's epilogue
+// (sgemm_bias: no pass that first copies b into every row of y). False when the operands' layout or
+// device does not allow it; the caller then copies the bias and accumulates with beta = 1 (bitwise the same).
+bool linear_bias_fused(const Tensor& x2, const Tensor& wt, const Tensor& b, const Tensor& y2) {
+  if (x2.device() != Device::cpu || (x2.dtype() != DType::f32 && x2.dtype() != DType::f64)) return false;
+  const MatLayout la = layout_of(x2), lb = layout_of(wt);
+  if (!la.ok || !lb.ok || (b.shape()[0] > 1 && b.strides()[0] != 1)) return false;
+  const int64_t m = x2.shape()[0], k = x2.shape()[1], n = wt.shape()[1];
+  if (x2.dtype() == DType::f32)
+    cpu::sgemm_bias(la.trans, lb.trans, m, n, k, 1.0f, x2.data<float>(), la.ld, wt.data<float>(), lb.ld, 0.0f, y2.data<float>(),
+                    std::max<int64_t>(n, 1), b.data<float>());
+  else
+    cpu::dgemm_bias(la.trans, lb.trans, m, n, k, 1.0, x2.data<double>(), la.ld, wt.data<double>(), lb.ld, 0.0, y2.data<double>(),
+                    std::max<int64_t>(n, 1), b.data<double>());
+  return true;
+}
+
 // t's leading dims merged into one: a [rows, last] view, without a copy when the strides allow.
 Tensor as_2d(const Tensor& t) {
   const int64_t cols = t.shape().back();
@@ -232,9 +249,12 @@ Tensor linear(const Tensor& x, const Tensor& w, const Tensor& b) {
   out_shape.back() = out;
   Tensor y = empty(out_shape, x.dtype(), x.device());
   const Tensor y2 = view::reshape_view(y, {x2.shape()[0], out});
-  // Bias first, then C = x w^T + C: one pass over y fewer than adding it afterwards.
-  if (b.defined()) copy_into(y2, view::expand(b, y2.shape()));
-  bmm_into(x2, view::transpose(w, 0, 1), y2, b.defined() ? 1.0 : 0.0);
+  const Tensor wt = view::transpose(w, 0, 1);  // [in, out], read in place
+  if (!(b.defined() && linear_bias_fused(x2, wt, b, y2))) {
+    // Bias first, then C = x w^T + C: one pass over y fewer than adding it afterwards.
+    if (b.defined()) copy_into(y2, view::expand(b, y2.shape()));
+    bmm_into(x2, wt, y2, b.defined() ? 1.0 : 0.0);
+  }
   if (autograd::needs_grad({x, w, b})) autograd::record(std::make_shared<LinearBackward>(x, w, b), {x, w, b}, {y});
   return y;
 }

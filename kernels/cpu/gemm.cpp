@@ -45,12 +45,12 @@ GemmArgs<T> make_args(Trans ta, Trans tb, int64_t m, int64_t n, int64_t k, T alp
   return g;
 }
 
-// C = beta * C for the degenerate products (k == 0 or alpha == 0), where A and B are not read.
+// C = beta * C (+ bias) for the degenerate products (k == 0 or alpha == 0), where A and B are not read.
 template <typename T>
 void scale_c(const GemmArgs<T>& g) {
   for (int64_t i = 0; i < g.m; ++i) {
     T* row = g.c + i * g.ldc;
-    for (int64_t j = 0; j < g.n; ++j) row[j] = g.beta == T(0) ? T(0) : g.beta * row[j];
+    for (int64_t j = 0; j < g.n; ++j) row[j] = (g.beta == T(0) ? T(0) : g.beta * row[j]) + (g.bias ? g.bias[j] : T(0));
   }
 }
 
@@ -174,6 +174,24 @@ void dgemm(Trans ta, Trans tb, int64_t m, int64_t n, int64_t k, double alpha, co
            const double* b, int64_t ldb, double beta, double* c, int64_t ldc) {
   check_args("dgemm", ta, tb, m, n, k, a, lda, b, ldb, c, ldc);
   dgemm_run(make_args(ta, tb, m, n, k, alpha, a, lda, b, ldb, beta, c, ldc));
+}
+
+void sgemm_bias(Trans ta, Trans tb, int64_t m, int64_t n, int64_t k, float alpha, const float* a, int64_t lda,
+                const float* b, int64_t ldb, float beta, float* c, int64_t ldc, const float* bias, GemmVariant variant) {
+  check_args("sgemm_bias", ta, tb, m, n, k, a, lda, b, ldb, c, ldc);
+  if (m > 0 && n > 0 && bias == nullptr) fail("sgemm_bias", "bias is null");
+  GemmArgs<float> g = make_args(ta, tb, m, n, k, alpha, a, lda, b, ldb, beta, c, ldc);
+  g.bias = bias;
+  sgemm_run(g, variant);
+}
+
+void dgemm_bias(Trans ta, Trans tb, int64_t m, int64_t n, int64_t k, double alpha, const double* a, int64_t lda,
+                const double* b, int64_t ldb, double beta, double* c, int64_t ldc, const double* bias) {
+  check_args("dgemm_bias", ta, tb, m, n, k, a, lda, b, ldb, c, ldc);
+  if (m > 0 && n > 0 && bias == nullptr) fail("dgemm_bias", "bias is null");
+  GemmArgs<double> g = make_args(ta, tb, m, n, k, alpha, a, lda, b, ldb, beta, c, ldc);
+  g.bias = bias;
+  dgemm_run(g);
 }
 
 void sgemm_batched(Trans ta, Trans tb, int64_t m, int64_t n, int64_t k, float alpha, const float* a, int64_t lda,

@@ -25,6 +25,16 @@ enum class GemmVariant { naive, blocked, packed, simd, best };
 void sgemm(Trans ta, Trans tb, int64_t m, int64_t n, int64_t k, float alpha, const float* a, int64_t lda,
            const float* b, int64_t ldb, float beta, float* c, int64_t ldc, GemmVariant variant = GemmVariant::best);
 
+// C = alpha * op(A) * op(B) + beta * C + 1 bias^T: the linear layer's bias (bias: n values, one per
+// column of C) added in the GEMM's epilogue, in the same pass that stores C, instead of a separate
+// pass that first copies it into C. Rounds as "copy bias into C, then beta = 1" would (beta == 0), so
+// the two are bitwise equal. Every variant supports it.
+void sgemm_bias(Trans ta, Trans tb, int64_t m, int64_t n, int64_t k, float alpha, const float* a, int64_t lda,
+                const float* b, int64_t ldb, float beta, float* c, int64_t ldc, const float* bias,
+                GemmVariant variant = GemmVariant::best);
+void dgemm_bias(Trans ta, Trans tb, int64_t m, int64_t n, int64_t k, double alpha, const double* a, int64_t lda,
+                const double* b, int64_t ldb, double beta, double* c, int64_t ldc, const double* bias);
+
 // Same contract in double precision: correct and reasonably fast (cache-blocked, no SIMD microkernel).
 void dgemm(Trans ta, Trans tb, int64_t m, int64_t n, int64_t k, double alpha, const double* a, int64_t lda,
            const double* b, int64_t ldb, double beta, double* c, int64_t ldc);

@@ -7,13 +7,13 @@
 
 namespace vigt::cpu::gemm_detail {
 
-// g: see GemmArgs. bs: only kc, mc, nc are used. C is scaled by beta once, then each KC block adds
+// g: see GemmArgs. bs: only kc, mc, nc are used. C is scaled by beta (and gets the bias) once, then each KC block adds
 // alpha * (its partial product), accumulated axpy-style along the rows of C.
 template <typename T>
 void gemm_blocked(const GemmArgs<T>& g, const GemmBlockSizes& bs) {
   for (int64_t i = 0; i < g.m; ++i) {
     T* row = g.c + i * g.ldc;
-    for (int64_t j = 0; j < g.n; ++j) row[j] = g.beta == T(0) ? T(0) : g.beta * row[j];
+    for (int64_t j = 0; j < g.n; ++j) row[j] = (g.beta == T(0) ? T(0) : g.beta * row[j]) + (g.bias ? g.bias[j] : T(0));
   }
   for (int64_t jc = 0; jc < g.n; jc += bs.nc) {
     const int64_t nc = std::min(bs.nc, g.n - jc);

@@ -20,17 +20,21 @@ struct GemmArgs {
   T beta = 0;
   T* c = nullptr;
   int64_t ldc = 0;
+  // Optional [n] row vector added to every row of C once (the linear layer's bias, fused into the
+  // first K block's epilogue instead of a separate pass over C): C = alpha A B + beta C + 1 bias^T.
+  const T* bias = nullptr;
 };
 
-// A microkernel: C[0:m_valid, 0:n_valid] = alpha * A_panel * B_panel + beta * C, where
+// A microkernel: C[0:m_valid, 0:n_valid] = alpha * A_panel * B_panel + beta * C (+ bias[j]), where
 //   a: packed A micropanel, k x MR (for each p, MR consecutive row values, rows >= m_valid zero),
 //   b: packed B micropanel, k x NR (for each p, NR consecutive column values, zero padded),
-//   c: row-major with row stride ldc; beta == 0 means C is not read.
+//   c: row-major with row stride ldc; beta == 0 means C is not read;
+//   bias: null, or the n_valid values added to each row of the tile (bias[j] for column j).
 // Full and edge tiles go through the same arithmetic, so a C element's value never depends on
 // where the tile grid or the thread split put it.
 template <typename T>
 using MicroKernel = void (*)(int64_t k, const T* a, const T* b, T alpha, T beta, T* c, int64_t ldc, int m_valid,
-                             int n_valid);
+                             int n_valid, const T* bias);
 
 // Packs one micropanel. A: rows [r0, r0 + rv) of op(A) over k in [p0, p0 + kc) into dst[p*MR + i];
 // B: columns [r0, r0 + rv) of op(B) into dst[p*NR + j]. Lanes past rv are zero-filled.
@@ -48,20 +52,20 @@ struct PackedKernel {
 };
 
 void sgemm_ukernel_avx512(int64_t k, const float* a, const float* b, float alpha, float beta, float* c,
-                          int64_t ldc, int m_valid, int n_valid);  // 12 x 32
+                          int64_t ldc, int m_valid, int n_valid, const float* bias);  // 12 x 32
 // Floats a packing routine may write past the end of its panel (full-vector stores); buffers keep this
 // much slack after the last panel.
 inline constexpr int64_t kPackSlack = 16;
 void sgemm_pack_a_avx512(const GemmArgs<float>& g, int64_t r0, int64_t rv, int64_t p0, int64_t kc, float* dst);
 void sgemm_pack_b_avx512(const GemmArgs<float>& g, int64_t r0, int64_t rv, int64_t p0, int64_t kc, float* dst);
 void dgemm_ukernel_avx512(int64_t k, const double* a, const double* b, double alpha, double beta, double* c,
-                          int64_t ldc, int m_valid, int n_valid);  // 12 x 16
+                          int64_t ldc, int m_valid, int n_valid, const double* bias);  // 12 x 16
 void sgemm_ukernel_avx2(int64_t k, const float* a, const float* b, float alpha, float beta, float* c,
-                        int64_t ldc, int m_valid, int n_valid);  // 6 x 16
+                        int64_t ldc, int m_valid, int n_valid, const float* bias);  // 6 x 16
 void sgemm_ukernel_portable(int64_t k, const float* a, const float* b, float alpha, float beta, float* c,
-                            int64_t ldc, int m_valid, int n_valid);  // 4 x 8
+                            int64_t ldc, int m_valid, int n_valid, const float* bias);  // 4 x 8
 void dgemm_ukernel_portable(int64_t k, const double* a, const double* b, double alpha, double beta, double* c,
-                            int64_t ldc, int m_valid, int n_valid);  // 4 x 4
+                            int64_t ldc, int m_valid, int n_valid, const double* bias);  // 4 x 4
 
 // Rows [m_begin, m_end) of C through the no-pack AVX-512 path (k <= kDirectMaxK): A is read in place
 // through its strides (any of them). B is read in place when b_panels is null (needs cs_b == 1), else

@@ -28,11 +28,33 @@ inline __mmask16 lane_mask(int valid) {  // the first `valid` of 16 lanes (valid
 // so an element's rounding never depends on its position in the grid.
 template <int MR, int NV>
 __attribute__((always_inline)) inline void store_tile(__m512 (&acc)[MR][NV], float alpha, float beta, float* c, int64_t ldc, int rows,
-                       __mmask16 m0, __mmask16 m1) {
+                       __mmask16 m0, __mmask16 m1, const float* bias = nullptr) {
   const __m512 va = _mm512_set1_ps(alpha), vb = _mm512_set1_ps(beta);
   const __mmask16 masks[2] = {m0, m1};
   const bool full = m0 == 0xFFFF && (NV == 1 || m1 == 0xFFFF);
-  if (full && beta == 0.0f) {
+  if (bias) {
+    // The linear layer's bias, added after alpha/beta (the same rounding as a bias copied into C and
+    // accumulated with beta = 1). Loaded once per tile, masked to the valid columns.
+    __m512 bv[NV];
+#pragma GCC unroll 2
+    for (int v = 0; v < NV; ++v) bv[v] = _mm512_maskz_loadu_ps(masks[v], bias + 16 * v);
+#pragma GCC unroll 12
+    for (int i = 0; i < MR; ++i) {
+      if (i >= rows) break;
+#pragma GCC unroll 2
+      for (int v = 0; v < NV; ++v) {
+        float* p = c + i * ldc + 16 * v;
+        const __m512 scaled = _mm512_mul_ps(va, acc[i][v]);
+        if (full) {
+          const __m512 out = beta == 0.0f ? scaled : _mm512_fmadd_ps(vb, _mm512_loadu_ps(p), scaled);
+          _mm512_storeu_ps(p, _mm512_add_ps(out, bv[v]));
+        } else {
+          const __m512 out = beta == 0.0f ? scaled : _mm512_fmadd_ps(vb, _mm512_maskz_loadu_ps(masks[v], p), scaled);
+          _mm512_mask_storeu_ps(p, masks[v], _mm512_add_ps(out, bv[v]));
+        }
+      }
+    }
+  } else if (full && beta == 0.0f) {
 #pragma GCC unroll 12
     for (int i = 0; i < MR; ++i) {
       if (i >= rows) break;
@@ -70,7 +92,7 @@ __attribute__((always_inline)) inline void store_tile(__m512 (&acc)[MR][NV], flo
 
 // Packed 12 x 32 microkernel; arguments as MicroKernel in gemm_internal.h (a: k x 12, b: k x 32).
 void sgemm_ukernel_avx512(int64_t k, const float* a, const float* b, float alpha, float beta, float* c,
-                          int64_t ldc, int m_valid, int n_valid) {
+                          int64_t ldc, int m_valid, int n_valid, const float* bias) {
   // The C tile (24 lines, often in L3 or DRAM) is touched only after the k loop. Fetching it into L1
   // at the start does not work: the A micropanel streaming through L1 evicts it again before the end.
   // So: into L2 now, into L1 kCTail steps before the end.
@@ -99,14 +121,14 @@ void sgemm_ukernel_avx512(int64_t k, const float* a, const float* b, float alpha
     _mm_prefetch(reinterpret_cast<const char*>(c + i * ldc + 16), _MM_HINT_T0);
   }
   for (int64_t p = k_main; p < k; ++p) step(p);
-  store_tile<kMR, 2>(acc, alpha, beta, c, ldc, m_valid, lane_mask(n_valid), lane_mask(n_valid - 16));
+  store_tile<kMR, 2>(acc, alpha, beta, c, ldc, m_valid, lane_mask(n_valid), lane_mask(n_valid - 16), bias);
 }
 
 // Double-precision 12 x 16 packed microkernel (8 doubles per zmm; same register budget and reasoning as
 // the float one). a: k x 12, b: k x 16; arguments as MicroKernel in gemm_internal.h. Edge tiles use
 // masked stores; full tiles plain ones.
 void dgemm_ukernel_avx512(int64_t k, const double* a, const double* b, double alpha, double beta, double* c,
-                          int64_t ldc, int m_valid, int n_valid) {
+                          int64_t ldc, int m_valid, int n_valid, const double* bias) {
   constexpr int kRows = 12, kCols = 16;
   for (int i = 0; i < m_valid; ++i) {
     _mm_prefetch(reinterpret_cast<const char*>(c + i * ldc), _MM_HINT_T1);
@@ -136,11 +158,13 @@ void dgemm_ukernel_avx512(int64_t k, const double* a, const double* b, double al
     for (int v = 0; v < 2; ++v) {
       double* p = c + i * ldc + 8 * v;
       const __m512d scaled = _mm512_mul_pd(va, acc[i][v]);
+      const __m512d bv = bias ? _mm512_maskz_loadu_pd(masks[v], bias + 8 * v) : _mm512_setzero_pd();
       if (masks[v] == 0xFF) {
-        _mm512_storeu_pd(p, beta == 0.0 ? scaled : _mm512_fmadd_pd(vb, _mm512_loadu_pd(p), scaled));
+        const __m512d out = beta == 0.0 ? scaled : _mm512_fmadd_pd(vb, _mm512_loadu_pd(p), scaled);
+        _mm512_storeu_pd(p, bias ? _mm512_add_pd(out, bv) : out);
       } else {
         const __m512d out = beta == 0.0 ? scaled : _mm512_fmadd_pd(vb, _mm512_maskz_loadu_pd(masks[v], p), scaled);
-        _mm512_mask_storeu_pd(p, masks[v], out);
+        _mm512_mask_storeu_pd(p, masks[v], bias ? _mm512_add_pd(out, bv) : out);
       }
     }
   }
@@ -273,7 +297,7 @@ void direct_tile(const GemmArgs<float>& g, int64_t i0, int64_t j0, const float* 
     }
     b += ldb;
   }
-  store_tile<ROWS, NV>(acc, g.alpha, g.beta, g.c + i0 * g.ldc + j0, g.ldc, ROWS, m0, m1);
+  store_tile<ROWS, NV>(acc, g.alpha, g.beta, g.c + i0 * g.ldc + j0, g.ldc, ROWS, m0, m1, g.bias ? g.bias + j0 : nullptr);
 }
 
 template <int NV, bool A_CONTIG_K>

@@ -12,6 +12,7 @@ void gemm_naive(const GemmArgs<T>& g) {
       for (int64_t p = 0; p < g.k; ++p) acc += g.a[i * g.rs_a + p * g.cs_a] * g.b[p * g.rs_b + j * g.cs_b];
       T& out = g.c[i * g.ldc + j];
       out = g.beta == T(0) ? g.alpha * acc : g.alpha * acc + g.beta * out;
+      if (g.bias) out += g.bias[j];
     }
   }
 }

@@ -174,6 +174,7 @@ void five_loops(const GemmArgs<T>& g, const PackedKernel<T>& pk, int64_t m0, int
 #pragma omp barrier
       }
       const T beta = pc == 0 ? g.beta : T(1);
+      const T* bias = pc == 0 && g.bias ? g.bias + jc : nullptr;  // added once, with beta
       for (int64_t ic = m0; ic < m1; ic += bs.mc) {
         const int64_t mc = std::min(bs.mc, m1 - ic);
         for (int64_t ir = 0; ir < mc; ir += mr)
@@ -183,7 +184,8 @@ void five_loops(const GemmArgs<T>& g, const PackedKernel<T>& pk, int64_t m0, int
           T* c_col = g.c + ic * g.ldc + jc + jr;
           const int nv = int(std::min(nr, nc - jr));
           for (int64_t ir = 0; ir < mc; ir += mr)
-            kernel(kc, a_buf + ir * kc, bp, g.alpha, beta, c_col + ir * g.ldc, g.ldc, int(std::min(mr, mc - ir)), nv);
+            kernel(kc, a_buf + ir * kc, bp, g.alpha, beta, c_col + ir * g.ldc, g.ldc, int(std::min(mr, mc - ir)), nv,
+                   bias ? bias + jr : nullptr);
         }
       }
       if (group > 1) {
@@ -248,7 +250,7 @@ namespace {
 
 template <typename T, int MR, int NR>
 void ukernel_portable(int64_t k, const T* a, const T* b, T alpha, T beta, T* c, int64_t ldc, int m_valid,
-                      int n_valid) {
+                      int n_valid, const T* bias) {
   T acc[MR][NR] = {};
   for (int64_t p = 0; p < k; ++p) {
     for (int i = 0; i < MR; ++i)
@@ -256,19 +258,22 @@ void ukernel_portable(int64_t k, const T* a, const T* b, T alpha, T beta, T* c, 
   }
   for (int i = 0; i < m_valid; ++i) {
     T* row = c + i * ldc;
-    for (int j = 0; j < n_valid; ++j) row[j] = beta == T(0) ? alpha * acc[i][j] : alpha * acc[i][j] + beta * row[j];
+    for (int j = 0; j < n_valid; ++j) {
+      const T v = beta == T(0) ? alpha * acc[i][j] : alpha * acc[i][j] + beta * row[j];
+      row[j] = bias ? v + bias[j] : v;
+    }
   }
 }
 
 }  // namespace
 
 void sgemm_ukernel_portable(int64_t k, const float* a, const float* b, float alpha, float beta, float* c,
-                            int64_t ldc, int m_valid, int n_valid) {
-  ukernel_portable<float, 4, 8>(k, a, b, alpha, beta, c, ldc, m_valid, n_valid);
+                            int64_t ldc, int m_valid, int n_valid, const float* bias) {
+  ukernel_portable<float, 4, 8>(k, a, b, alpha, beta, c, ldc, m_valid, n_valid, bias);
 }
 void dgemm_ukernel_portable(int64_t k, const double* a, const double* b, double alpha, double beta, double* c,
-                            int64_t ldc, int m_valid, int n_valid) {
-  ukernel_portable<double, 4, 4>(k, a, b, alpha, beta, c, ldc, m_valid, n_valid);
+                            int64_t ldc, int m_valid, int n_valid, const double* bias) {
+  ukernel_portable<double, 4, 4>(k, a, b, alpha, beta, c, ldc, m_valid, n_valid, bias);
 }
 
 }  // namespace vigt::cpu::gemm_detail

@@ -401,3 +401,87 @@ TEST_CASE("gemm/bad arguments throw naming the file") {
     sgemm_batched(Trans::no, Trans::no, 2, 2, 2, 1, x.data(), 2, 4, x.data(), 2, 4, 0, x.data(), 2, 4, -1);
   }));
 }
+
+// sgemm_bias: the exact check with a bias row (small integers, so exact), and on random inputs bitwise
+// equality with what linear() did before the fused epilogue (bias copied into C, then beta = 1).
+namespace {
+
+std::string exact_sgemm_bias(GemmVariant variant, Isa isa, Trans ta, Trans tb, Shape3 s, float alpha, float beta,
+                             std::mt19937& rng) {
+  IsaGuard guard(isa);
+  Stored<float> a(ta == Trans::no ? s.m : s.k, ta == Trans::no ? s.k : s.m, 3);
+  Stored<float> b(tb == Trans::no ? s.k : s.n, tb == Trans::no ? s.n : s.k, 5);
+  Stored<float> c(s.m, s.n, 2), bias(1, s.n, 0);
+  fill_ints(a, rng);
+  fill_ints(b, rng);
+  fill_ints(bias, rng);
+  if (beta != 0) fill_ints(c, rng);
+  std::vector<double> want = reference(ta, tb, s.m, s.n, s.k, alpha, a, b, beta, c);
+  for (int64_t i = 0; i < s.m; ++i)
+    for (int64_t j = 0; j < s.n; ++j) want[size_t(i * s.n + j)] += double(bias.at(0, j));
+  sgemm_bias(ta, tb, s.m, s.n, s.k, alpha, a.v.data(), a.ld, b.v.data(), b.ld, beta, c.v.data(), c.ld, bias.v.data(), variant);
+  const std::string where = describe(variant_name(variant), isa, ta, tb, s, alpha, beta) + " (bias)";
+  for (int64_t i = 0; i < s.m; ++i)
+    for (int64_t j = 0; j < s.n; ++j)
+      if (!(double(c.at(i, j)) == want[size_t(i * s.n + j)]))
+        return where + ": C(" + std::to_string(i) + "," + std::to_string(j) + ") = " + std::to_string(c.at(i, j)) +
+               ", want " + std::to_string(want[size_t(i * s.n + j)]);
+  if (!c.padding_intact()) return where + ": wrote into C's padding";
+  return {};
+}
+
+}  // namespace
+
+TEST_CASE("gemm/sgemm_bias exact, all variants x ISAs x transposes, small blocks and real ones") {
+  std::mt19937 rng(77);
+  {
+    GemmBlockSizeOverride small(16, 24, 64);  // K > KC: the bias must be added once, in the first K block
+    for (GemmVariant v : kVariants)
+      for (Isa isa : available_isas())
+        for (Trans ta : kTrans)
+          for (Trans tb : kTrans)
+            for (size_t si = 0; si < small_block_shapes().size(); ++si) {
+              const AlphaBeta& ab = kAlphaBeta[si % std::size(kAlphaBeta)];
+              const std::string err = exact_sgemm_bias(v, isa, ta, tb, small_block_shapes()[si], ab.alpha, ab.beta, rng);
+              if (!err.empty()) FAIL_CHECK(err);
+            }
+  }
+  // Real block sizes: the no-pack path (216 x 216 x 64, 65 x 40 x 64) and the packed one (300 x 200 x 1100: two K blocks).
+  for (Shape3 s : {Shape3{216, 216, 64}, Shape3{65, 40, 64}, Shape3{300, 200, 1100}})
+    for (Isa isa : available_isas())
+      for (Trans tb : kTrans) {
+        const std::string err = exact_sgemm_bias(GemmVariant::best, isa, Trans::no, tb, s, 1.0f, 0.0f, rng);
+        if (!err.empty()) FAIL_CHECK(err);
+      }
+}
+
+TEST_CASE("gemm/sgemm_bias is bitwise the bias copied into C then beta = 1, and dgemm_bias is exact") {
+  std::mt19937 rng(78);
+  for (Shape3 s : {Shape3{216, 216, 64}, Shape3{129, 77, 300}, Shape3{300, 200, 1100}})
+    for (Isa isa : available_isas())
+      for (Trans tb : kTrans) {
+        IsaGuard guard(isa);
+        Stored<float> a(s.m, s.k, 1), b(tb == Trans::no ? s.k : s.n, tb == Trans::no ? s.n : s.k, 0), bias(1, s.n, 0);
+        fill_uniform(a, rng);
+        fill_uniform(b, rng);
+        fill_uniform(bias, rng);
+        Stored<float> fused(s.m, s.n, 0), copied(s.m, s.n, 0);
+        for (int64_t i = 0; i < s.m; ++i)
+          for (int64_t j = 0; j < s.n; ++j) copied.at(i, j) = bias.at(0, j);
+        sgemm(Trans::no, tb, s.m, s.n, s.k, 1.0f, a.v.data(), a.ld, b.v.data(), b.ld, 1.0f, copied.v.data(), copied.ld);
+        sgemm_bias(Trans::no, tb, s.m, s.n, s.k, 1.0f, a.v.data(), a.ld, b.v.data(), b.ld, 0.0f, fused.v.data(), fused.ld, bias.v.data());
+        CHECK_MESSAGE(std::memcmp(fused.v.data(), copied.v.data(), fused.v.size() * sizeof(float)) == 0,
+                      describe("best", isa, Trans::no, tb, s, 1, 0));
+      }
+  Stored<double> a(7, 19, 1), b(19, 13, 2), c(7, 13, 0), bias(1, 13, 0);
+  fill_ints(a, rng);
+  fill_ints(b, rng);
+  fill_ints(bias, rng);
+  dgemm_bias(Trans::no, Trans::no, 7, 13, 19, 2.0, a.v.data(), a.ld, b.v.data(), b.ld, 0.0, c.v.data(), c.ld, bias.v.data());
+  const std::vector<double> want = reference(Trans::no, Trans::no, 7, 13, 19, 2.0, a, b, 0.0, c);
+  for (int64_t i = 0; i < 7; ++i)
+    for (int64_t j = 0; j < 13; ++j) REQUIRE(c.at(i, j) == want[size_t(i * 13 + j)] + bias.at(0, j));
+  CHECK_THROWS_WITH_AS(sgemm_bias(Trans::no, Trans::no, 2, 2, 2, 1.0f, nullptr, 2, nullptr, 2, 0.0f,
+                                  nullptr, 2, nullptr),
+                       doctest::Contains("kernels/cpu/gemm.cpp"), std::invalid_argument);
+}
