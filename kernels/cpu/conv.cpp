@@ -17,8 +17,12 @@
 #include <algorithm>
 #include <stdexcept>
 #include <string>
+#include <type_traits>
 
+#include "kernels/cpu/conv_internal.h"
+#include "kernels/cpu/cpu_features.h"
 #include "kernels/cpu/gemm.h"
+#include "kernels/cpu/gemm_block_sizes.h"
 #include "tensor/view.h"
 
 namespace vigt::cpu {
@@ -117,6 +121,50 @@ void col2im(const T* col, int64_t c_count, int64_t h, int64_t w, const Conv2dGeo
   }
 }
 
+// ---------------------------------------------------------------------------------------------
+// The implicit GEMM (float, AVX-512; see conv_internal.h). The product runs through the GEMM's own
+// packed driver with only the B packing swapped, so it inherits the GEMM's blocking, its M-or-N thread
+// split and its determinism (K is never split; every C element is summed in one fixed order).
+
+// gemm.cpp's thread rule: one thread below ~4 MFLOP (a fork/join costs a few us), and at least ~2 MFLOP
+// per thread.
+int conv_gemm_threads(int64_t m, int64_t n, int64_t k) {
+  if (omp_in_parallel()) return 1;
+  const double flops = 2.0 * double(m) * double(n) * double(k);
+  if (flops < 4.0e6) return 1;
+  return std::max(1, std::min<int>(omp_get_max_threads(), int(flops / 2.0e6)));
+}
+
+// Whether an image with these strides can be packed implicitly for this geometry.
+bool implicit_ok(const Conv2dGeometry& g, int64_t x_col_stride) {
+  return active_isa() == Isa::avx512 && g.sw == 1 && x_col_stride == 1 && g.kw <= conv_detail::kImplicitMaxKw;
+}
+
+conv_detail::ImplicitImage implicit_image(const float* base, int64_t c, int64_t h, int64_t w, int64_t plane_stride,
+                                          int64_t row_stride, const Conv2dGeometry& g, int64_t ho, int64_t wo) {
+  conv_detail::ImplicitImage im;
+  im.base = base, im.c = c, im.h = h, im.w = w, im.plane_stride = plane_stride, im.row_stride = row_stride;
+  im.kh = g.kh, im.kw = g.kw, im.sh = g.sh, im.ph = g.ph, im.pw = g.pw, im.ho = ho, im.wo = wo;
+  return im;
+}
+
+// C [m, n] (row stride ldc) = A [m, k] (row-major, row stride lda) x B + beta C, with B [k, n] the
+// panels `pack_b` builds from `im`.
+void implicit_gemm(int64_t m, int64_t n, int64_t k, const float* a, int64_t lda, const conv_detail::ImplicitImage& im,
+                   gemm_detail::PackPanel<float> pack_b, float beta, float* c, int64_t ldc) {
+  if (m == 0 || n == 0) return;
+  gemm_detail::GemmArgs<float> ga;
+  ga.m = m, ga.n = n, ga.k = k, ga.alpha = 1.0f, ga.beta = beta, ga.c = c, ga.ldc = ldc;
+  ga.a = a, ga.rs_a = lda, ga.cs_a = 1;
+  ga.b = reinterpret_cast<const float*>(&im);  // read only by pack_b (conv_internal.h)
+  gemm_detail::PackedKernel<float> pk;
+  pk.kernel = gemm_detail::sgemm_ukernel_avx512;
+  pk.bs = sgemm_block_sizes(Isa::avx512);
+  pk.pack_a = gemm_detail::sgemm_pack_a_avx512;
+  pk.pack_b = pack_b;
+  gemm_detail::gemm_packed(ga, pk, conv_gemm_threads(m, n, k));
+}
+
 // Rows of out [N, O, P] (contiguous) set to bias[o], or to 0 without a bias: the GEMM then
 // accumulates onto it with beta = 1, which saves a separate pass over the output.
 template <typename T>
@@ -128,17 +176,22 @@ void fill_bias(const Tensor& bias, int64_t n_img, int64_t o_count, int64_t p, T*
     }
 }
 
-// grad_bias[o] = sum over n, p of grad_out[n, o, p] (contiguous), accumulated in double in a fixed order.
+// grad_bias[o] = sum over n, p of grad_out[n, o, p] (contiguous), accumulated in double in a fixed order:
+// 8 interleaved partial sums (lane i % 8) combined pairwise at the end. One chain would cost the add
+// latency (4 cycles) per element, ~0.6 ms for a 32 x 128^2 gradient; 8 chains let the adds overlap.
 template <typename T>
 void bias_grad(const T* gy, int64_t n_img, int64_t o_count, int64_t p, const Tensor& grad_bias) {
   T* gb = grad_bias.data<T>();
   for (int64_t o = 0; o < o_count; ++o) {
-    double s = 0;
+    double s[8] = {0, 0, 0, 0, 0, 0, 0, 0};
     for (int64_t n = 0; n < n_img; ++n) {
       const T* row = gy + (n * o_count + o) * p;
-      for (int64_t i = 0; i < p; ++i) s += double(row[i]);
+      int64_t i = 0;
+      for (; i + 8 <= p; i += 8)
+        for (int l = 0; l < 8; ++l) s[l] += double(row[i + l]);
+      for (; i < p; ++i) s[i % 8] += double(row[i]);
     }
-    gb[o] = T(s);
+    gb[o] = T(((s[0] + s[1]) + (s[2] + s[3])) + ((s[4] + s[5]) + (s[6] + s[7])));
   }
 }
 
@@ -166,6 +219,18 @@ void conv2d_forward_typed(const Tensor& x_in, const Tensor& w_in, const Tensor& 
   const int64_t k = c * g.kh * g.kw, p = ho * wo;
   const Tensor wc = contiguous_copy(w_in);
   T* op = out.data<T>();
+  if constexpr (std::is_same_v<T, float>) {
+    if (!is_pointwise(g) && implicit_ok(g, x_in.stride(3))) {
+      // With a bias the GEMM accumulates onto it (beta = 1); without, it writes C directly.
+      if (bias.defined()) fill_bias<T>(bias, n_img, o, p, op);
+      for (int64_t n = 0; n < n_img; ++n) {
+        const conv_detail::ImplicitImage im =
+            implicit_image(x_in.data<float>() + n * x_in.stride(0), c, h, w, x_in.stride(1), x_in.stride(2), g, ho, wo);
+        implicit_gemm(o, p, k, wc.data<float>(), k, im, conv_detail::pack_col_avx512, bias.defined() ? 1.0f : 0.0f, op + n * o * p, p);
+      }
+      return;
+    }
+  }
   fill_bias<T>(bias, n_img, o, p, op);
   if (is_pointwise(g)) {
     // col would be x[n] itself: multiply it in place when its rows are contiguous pixel runs.
@@ -199,17 +264,55 @@ void conv2d_backward_typed(const Tensor& gy_in, const Tensor& x_in, const Tensor
   const Tensor wc = contiguous_copy(w_in);
   const bool pointwise = is_pointwise(g);
   const Tensor x = pointwise && !planes_are_rows(x_in) ? contiguous_copy(x_in) : x_in;
-  Tensor col = pointwise ? Tensor() : empty({k, p}, x_in.dtype());
+  // Implicit GEMM (float, AVX-512): grad_w = grad_out[n] x col^T with col^T packed from x; and, for a
+  // stride-1 conv, grad_x = the stride-1 conv of grad_out with the flipped, transposed kernel
+  //   wf[c, o, a, b] = w[o, c, kh-1-a, kw-1-b],  padding (kh-1-ph, kw-1-pw),
+  // which maps grad_out's Ho x Wo back onto H x W: grad_x[c, iy, ix] = sum w[o,c,i,j] gy[o, iy+ph-i, ix+pw-j].
+  bool implicit_gw = false, implicit_gx = false;
+  if constexpr (std::is_same_v<T, float>) {
+    implicit_gw = !pointwise && implicit_ok(g, x.stride(3));
+    implicit_gx = !pointwise && implicit_ok(g, 1) && g.sh == 1 && g.ph <= g.kh - 1 && g.pw <= g.kw - 1;
+  }
+  const bool need_col = !pointwise && ((gw.defined() && !implicit_gw) || (gx.defined() && !implicit_gx));
+  Tensor col = need_col ? empty({k, p}, x_in.dtype()) : Tensor();
+  Tensor wf;  // [C, O*kh*kw], the flipped kernel of the implicit input gradient
+  Conv2dGeometry gf;
+  if (gx.defined() && implicit_gx) {
+    const int64_t kk = g.kh * g.kw, ok = o * kk;
+    wf = empty({c, ok}, x_in.dtype());
+    const T* src = wc.data<T>();
+    T* dst = wf.data<T>();
+    for (int64_t ci = 0; ci < c; ++ci)
+      for (int64_t oi = 0; oi < o; ++oi)
+        for (int64_t t = 0; t < kk; ++t) dst[ci * ok + oi * kk + t] = src[(oi * c + ci) * kk + (kk - 1 - t)];
+    gf.kh = g.kh, gf.kw = g.kw, gf.ph = g.kh - 1 - g.ph, gf.pw = g.kw - 1 - g.pw;
+  }
   for (int64_t n = 0; n < n_img; ++n) {
     const T* gyn = gy + n * o * p;
     if (gw.defined()) {
-      const T* b = pointwise ? x.data<T>() + n * x.stride(0) : col.data<T>();
-      const int64_t ldb = pointwise ? x.stride(1) : p;
-      if (!pointwise) im2col(image_view<T>(x, n), g, ho, wo, col.data<T>());
-      gemm(Trans::no, Trans::yes, o, k, p, T(1), gyn, p, b, ldb, n == 0 ? T(0) : T(1), gw.data<T>(), k);
+      if constexpr (std::is_same_v<T, float>) {
+        if (implicit_gw) {
+          const conv_detail::ImplicitImage im =
+              implicit_image(x.data<float>() + n * x.stride(0), c, h, w, x.stride(1), x.stride(2), g, ho, wo);
+          implicit_gemm(o, k, p, gyn, p, im, conv_detail::pack_col_t_avx512, n == 0 ? 0.0f : 1.0f, gw.data<float>(), k);
+        }
+      }
+      if (!implicit_gw) {
+        const T* b = pointwise ? x.data<T>() + n * x.stride(0) : col.data<T>();
+        const int64_t ldb = pointwise ? x.stride(1) : p;
+        if (!pointwise) im2col(image_view<T>(x, n), g, ho, wo, col.data<T>());
+        gemm(Trans::no, Trans::yes, o, k, p, T(1), gyn, p, b, ldb, n == 0 ? T(0) : T(1), gw.data<T>(), k);
+      }
     }
     if (gx.defined()) {
       T* gxn = gx.data<T>() + n * c * h * w;
+      if constexpr (std::is_same_v<T, float>) {
+        if (implicit_gx) {
+          const conv_detail::ImplicitImage im = implicit_image(gyn, o, ho, wo, p, wo, gf, h, w);
+          implicit_gemm(c, h * w, o * g.kh * g.kw, wf.data<float>(), o * g.kh * g.kw, im, conv_detail::pack_col_avx512, 0.0f, gxn, h * w);
+        }
+      }
+      if (implicit_gx) continue;
       if (pointwise) {
         gemm(Trans::yes, Trans::no, k, p, o, T(1), wc.data<T>(), k, gyn, p, T(0), gxn, p);
       } else {

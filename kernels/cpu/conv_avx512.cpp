@@ -1,0 +1,167 @@
+// AVX-512 packers of the implicit-GEMM convolution (see conv_internal.h for the column matrix and
+// the two panel layouts). Built with the AVX-512 flags (kernels/cpu/CMakeLists.txt) and reached only
+// when active_isa() is avx512.
+//
+// A run of 16 consecutive output pixels q0 .. q0+15 covers one or a few output rows ("segments"). For a
+// column-matrix row r = (c, ki, kj), the lanes of one segment read consecutive input columns of input row
+// iy = oy*sh - ph + ki, so each segment is one masked unaligned load; the mask drops the lanes whose
+// input column falls into the left/right padding, a segment whose iy is in the top/bottom padding is
+// skipped. Segments and masks depend only on the pixels and kj, so they are built once per panel.
+#include <immintrin.h>
+
+#include <algorithm>
+#include <cstdint>
+
+#include "kernels/cpu/conv_internal.h"
+
+// GCC 12 false positive: the unpack/shuffle intrinsics pass _mm512_undefined_ps() (which initialises
+// itself with itself) as the unused merge source, and once inlined into transpose16 GCC reports it.
+#pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
+
+namespace vigt::cpu::conv_detail {
+namespace {
+
+constexpr int kNR = 32;  // B micropanel width of the 12 x 32 kernel
+
+struct Segment {
+  int64_t iy0;  // input row of ki = 0: oy*sh - ph
+  int64_t col;  // element offset (within the input row) of lane 0's column for kj = 0
+  __mmask16 mask[kImplicitMaxKw];  // lanes of this segment whose input column is inside, per kj
+};
+
+struct LaneGroup {
+  int count = 0;
+  Segment seg[16];
+};
+
+// Valid output columns per kernel column: ox in [lo[kj], hi[kj]) reads input column ox - pw + kj in [0, w).
+struct ColumnRanges {
+  int64_t lo[kImplicitMaxKw], hi[kImplicitMaxKw];
+  explicit ColumnRanges(const ImplicitImage& im) {
+    for (int64_t kj = 0; kj < im.kw; ++kj) {
+      lo[kj] = std::max<int64_t>(0, im.pw - kj);
+      hi[kj] = std::max(lo[kj], std::min(im.wo, im.w + im.pw - kj));
+    }
+  }
+};
+
+inline __mmask16 lane_range(int64_t a, int64_t b) {  // lanes [a, b) of 16, empty when b <= a
+  if (b <= a) return 0;
+  return __mmask16((uint32_t(1) << b) - (uint32_t(1) << a));
+}
+
+// Segments of the lanes l < nl holding pixels q0 + l.
+void build_group(const ImplicitImage& im, const ColumnRanges& cr, int64_t q0, int nl, LaneGroup& lg) {
+  lg.count = 0;
+  int64_t l = 0;
+  while (l < nl) {
+    const int64_t q = q0 + l, oy = q / im.wo, ox0 = q % im.wo;
+    const int64_t cnt = std::min<int64_t>(nl - l, im.wo - ox0);
+    Segment& s = lg.seg[lg.count++];
+    s.iy0 = oy * im.sh - im.ph;
+    s.col = ox0 - l - im.pw;
+    for (int64_t kj = 0; kj < im.kw; ++kj)
+      s.mask[kj] = lane_range(l + std::max<int64_t>(0, cr.lo[kj] - ox0), l + std::min(cnt, cr.hi[kj] - ox0));
+    l += cnt;
+  }
+}
+
+// The 16 lanes of column-matrix row (plane, ki, kj) for one lane group; lanes outside it are zero.
+inline __m512 load_row(const ImplicitImage& im, const LaneGroup& lg, const float* plane, int64_t ki, int64_t kj) {
+  __m512 v = _mm512_setzero_ps();
+  for (int s = 0; s < lg.count; ++s) {
+    const Segment& sg = lg.seg[s];
+    const int64_t iy = sg.iy0 + ki;
+    if (uint64_t(iy) >= uint64_t(im.h)) continue;
+    // Lane l reads plane[iy*row_stride + col + kj + l]; the masked-off lanes (padding) are not accessed.
+    const float* p = plane + (iy * im.row_stride + sg.col + kj);
+    v = _mm512_mask_loadu_ps(v, sg.mask[kj], p);
+  }
+  return v;
+}
+
+// r[j] becomes column j of the 16 x 16 block whose row i was r[i] (the same 3-stage shuffle network as
+// the GEMM's packing in gemm_microkernel_avx512.cpp, which keeps its copy file-local).
+inline void transpose16(__m512 (&r)[16]) {
+  __m512 t[16];
+#pragma GCC unroll 8
+  for (int i = 0; i < 8; ++i) {
+    t[2 * i] = _mm512_unpacklo_ps(r[2 * i], r[2 * i + 1]);
+    t[2 * i + 1] = _mm512_unpackhi_ps(r[2 * i], r[2 * i + 1]);
+  }
+  __m512 u[16];
+#pragma GCC unroll 4
+  for (int g = 0; g < 4; ++g) {
+    u[4 * g + 0] = _mm512_shuffle_ps(t[4 * g], t[4 * g + 2], 0x44);
+    u[4 * g + 1] = _mm512_shuffle_ps(t[4 * g], t[4 * g + 2], 0xEE);
+    u[4 * g + 2] = _mm512_shuffle_ps(t[4 * g + 1], t[4 * g + 3], 0x44);
+    u[4 * g + 3] = _mm512_shuffle_ps(t[4 * g + 1], t[4 * g + 3], 0xEE);
+  }
+#pragma GCC unroll 4
+  for (int c = 0; c < 4; ++c) {
+    const __m512 v0 = _mm512_shuffle_f32x4(u[c], u[4 + c], 0x44);
+    const __m512 v1 = _mm512_shuffle_f32x4(u[c], u[4 + c], 0xEE);
+    const __m512 v2 = _mm512_shuffle_f32x4(u[8 + c], u[12 + c], 0x44);
+    const __m512 v3 = _mm512_shuffle_f32x4(u[8 + c], u[12 + c], 0xEE);
+    r[c] = _mm512_shuffle_f32x4(v0, v2, 0x88);
+    r[4 + c] = _mm512_shuffle_f32x4(v0, v2, 0xDD);
+    r[8 + c] = _mm512_shuffle_f32x4(v1, v3, 0x88);
+    r[12 + c] = _mm512_shuffle_f32x4(v1, v3, 0xDD);
+  }
+}
+
+// Row index r -> (c, ki, kj), advanced one row at a time.
+struct RowCursor {
+  int64_t c, ki, kj;
+  RowCursor(const ImplicitImage& im, int64_t r) : c(r / (im.kh * im.kw)), ki((r / im.kw) % im.kh), kj(r % im.kw) {}
+  void next(const ImplicitImage& im) {
+    if (++kj == im.kw) {
+      kj = 0;
+      if (++ki == im.kh) ki = 0, ++c;
+    }
+  }
+};
+
+}  // namespace
+
+void pack_col_avx512(const gemm_detail::GemmArgs<float>& g, int64_t j0, int64_t nv, int64_t p0, int64_t kc, float* dst) {
+  const ImplicitImage& im = *reinterpret_cast<const ImplicitImage*>(g.b);
+  const ColumnRanges cr(im);
+  LaneGroup lg[2];
+  build_group(im, cr, j0, int(std::min<int64_t>(16, nv)), lg[0]);
+  build_group(im, cr, j0 + 16, int(std::max<int64_t>(0, nv - 16)), lg[1]);
+  RowCursor rc(im, p0);
+  for (int64_t p = 0; p < kc; ++p, rc.next(im)) {
+    const float* plane = im.base + rc.c * im.plane_stride;
+    _mm512_store_ps(dst + p * kNR, load_row(im, lg[0], plane, rc.ki, rc.kj));
+    _mm512_store_ps(dst + p * kNR + 16, load_row(im, lg[1], plane, rc.ki, rc.kj));
+  }
+}
+
+void pack_col_t_avx512(const gemm_detail::GemmArgs<float>& g, int64_t j0, int64_t nv, int64_t p0, int64_t kc, float* dst) {
+  const ImplicitImage& im = *reinterpret_cast<const ImplicitImage*>(g.b);
+  const ColumnRanges cr(im);
+  LaneGroup lg;
+  for (int64_t q = 0; q < kc; q += 16) {
+    const int nl = int(std::min<int64_t>(16, kc - q));
+    build_group(im, cr, p0 + q, nl, lg);
+    for (int half = 0; half < 2; ++half) {
+      const int64_t rows = std::clamp<int64_t>(nv - 16 * half, 0, 16);
+      if (rows == 0) {
+        for (int l = 0; l < nl; ++l) _mm512_store_ps(dst + (q + l) * kNR + 16 * half, _mm512_setzero_ps());
+        continue;
+      }
+      const float* planes[16];
+      int64_t kis[16], kjs[16];
+      RowCursor rc(im, j0 + 16 * half);
+      for (int i = 0; i < rows; ++i, rc.next(im)) planes[i] = im.base + rc.c * im.plane_stride, kis[i] = rc.ki, kjs[i] = rc.kj;
+      __m512 r[16];
+#pragma GCC unroll 16
+      for (int i = 0; i < 16; ++i) r[i] = i < rows ? load_row(im, lg, planes[i], kis[i], kjs[i]) : _mm512_setzero_ps();
+      transpose16(r);
+      for (int l = 0; l < nl; ++l) _mm512_store_ps(dst + (q + l) * kNR + 16 * half, r[l]);
+    }
+  }
+}
+
+}  // namespace vigt::cpu::conv_detail
