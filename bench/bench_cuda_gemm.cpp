@@ -7,11 +7,13 @@
 // forward), manual time = elapsed / kInner; warm-up launches before timing; inputs rotate among
 // kSets operand sets (larger than the L2 together) drawn from uniform random data; run with
 // --benchmark_repetitions=N and read the medians. Counter TFLOPS = 2 m n k / time.
-// Counter rel_err = ||C - C_cublas|| / ||C_cublas|| of the last product (a sanity check, not a test).
+// Counter rel_err = ||C - C_cublas|| / ||C_cublas|| of the last product (a sanity check, not a test);
+// host_us = host time to issue one product (if it nears the GPU time, launches are the limit).
 // Without a GPU every case reports an error and nothing is timed.
 #include <benchmark/benchmark.h>
 #include <cuda_runtime.h>
 
+#include <chrono>
 #include <cmath>
 #include <cstring>
 #include <map>
@@ -128,18 +130,23 @@ void run(benchmark::State& state, GemmVariant v, Shape sh, std::string dtype, bo
   for (int w = 0; w < kWarmup; ++w) vigt::cuda::gemm(ps[size_t(w % kSets)], v);
   VIGT_CUDA_CHECK(cudaDeviceSynchronize());
   int s = 0;
+  double host_s = 0;
   for (auto _ : state) {
     VIGT_CUDA_CHECK(cudaEventRecord(e0));
+    const auto h0 = std::chrono::steady_clock::now();
     for (int r = 0; r < kInner; ++r) {
       vigt::cuda::gemm(ps[size_t(s)], v);
       s = (s + 1) % kSets;
     }
+    host_s += std::chrono::duration<double>(std::chrono::steady_clock::now() - h0).count();
     VIGT_CUDA_CHECK(cudaEventRecord(e1));
     VIGT_CUDA_CHECK(cudaEventSynchronize(e1));
     float ms = 0;
     VIGT_CUDA_CHECK(cudaEventElapsedTime(&ms, e0, e1));
     state.SetIterationTime(double(ms) * 1e-3 / kInner);
   }
+  // Host time to issue one product: when it reaches the GPU time, the GPU waits for launches.
+  state.counters["host_us"] = host_s * 1e6 / double(state.iterations() * kInner);
   state.counters["TFLOPS"] = benchmark::Counter(2.0 * double(sh.m) * double(sh.n) * double(sh.k) * 1e-12,
                                                 benchmark::Counter::kIsIterationInvariantRate);
   if (v != GemmVariant::cublas && vigt::cuda::gemm_have_cublas()) {

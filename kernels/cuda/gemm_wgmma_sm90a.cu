@@ -19,6 +19,7 @@
 
 #include <algorithm>
 #include <cstdlib>
+#include <mutex>
 #include <string>
 
 #include "kernels/cuda/gemm_internal.h"
@@ -147,6 +148,8 @@ __global__ void __launch_bounds__(kThreads, 1)
 
   if (wg == 0) {
     if (tid == 0) {
+      asm volatile("prefetch.tensormap [%0];\n" ::"l"(reinterpret_cast<uint64_t>(&map_a)) : "memory");
+      asm volatile("prefetch.tensormap [%0];\n" ::"l"(reinterpret_cast<uint64_t>(&map_b)) : "memory");
       const int ba = a_batched ? bt : 0, bb = b_batched ? bt : 0;
       for (int kt = 0; kt < kt_count; ++kt) {
         const int s = kt % kStages;
@@ -228,8 +231,8 @@ PFN_cuTensorMapEncodeTiled_v12000 encode_tiled() {
 
 // Tensor map over a bf16 operand stored row-major as `outer` rows of `inner` elements (row stride ld),
 // `batch` matrices `stride` elements apart; box of box_inner x box_outer.
-CUtensorMap make_map(const void* ptr, int64_t inner, int64_t outer, int64_t ld, int64_t batch, int64_t stride,
-                     uint32_t box_inner, uint32_t box_outer) {
+CUtensorMap encode_map(const void* ptr, int64_t inner, int64_t outer, int64_t ld, int64_t batch, int64_t stride,
+                       uint32_t box_inner, uint32_t box_outer) {
   CUtensorMap map;
   const cuuint64_t dims[3] = {cuuint64_t(inner), cuuint64_t(outer), cuuint64_t(batch)};
   const cuuint64_t strides[2] = {cuuint64_t(ld) * 2, cuuint64_t(batch > 1 ? stride : ld * outer) * 2};
@@ -240,6 +243,36 @@ CUtensorMap make_map(const void* ptr, int64_t inner, int64_t outer, int64_t ld, 
                                     CU_TENSOR_MAP_L2_PROMOTION_L2_256B, CU_TENSOR_MAP_FLOAT_OOB_FILL_NONE);
   if (r != CUDA_SUCCESS)
     throw CudaError("cuda::gemm (kernels/cuda/gemm_wgmma_sm90a.cu): cuTensorMapEncodeTiled failed with " + std::to_string(int(r)));
+  return map;
+}
+
+// The driver call that encodes a map costs microseconds of host time, as much as a small product on the
+// GPU; training reuses the same buffers (caching allocator), so recent maps are kept, keyed by every input.
+struct MapKey {
+  const void* ptr;
+  int64_t inner, outer, ld, batch, stride;
+  uint32_t box_inner, box_outer;
+  bool operator==(const MapKey& o) const {
+    return ptr == o.ptr && inner == o.inner && outer == o.outer && ld == o.ld && batch == o.batch && stride == o.stride &&
+           box_inner == o.box_inner && box_outer == o.box_outer;
+  }
+};
+CUtensorMap make_map(const void* ptr, int64_t inner, int64_t outer, int64_t ld, int64_t batch, int64_t stride,
+                     uint32_t box_inner, uint32_t box_outer) {
+  constexpr int kEntries = 64;
+  static std::mutex mutex;
+  static MapKey keys[kEntries];
+  static CUtensorMap maps[kEntries];
+  static int used = 0, next = 0;
+  const MapKey key{ptr, inner, outer, ld, batch, batch > 1 ? stride : 0, box_inner, box_outer};
+  std::lock_guard<std::mutex> lock(mutex);
+  for (int i = 0; i < used; ++i)
+    if (keys[i] == key) return maps[i];
+  const CUtensorMap map = encode_map(ptr, inner, outer, ld, batch, stride, box_inner, box_outer);
+  keys[next] = key;
+  maps[next] = map;
+  next = (next + 1) % kEntries;
+  used = used < kEntries ? used + 1 : used;
   return map;
 }
 
@@ -294,6 +327,17 @@ int pick_bn(const GemmParams& p) {
   const int64_t t128 = mt * ((p.n + 127) / 128) * p.batch, t256 = mt * ((p.n + 255) / 256) * p.batch;
   const double w128 = double((t128 + d.sms - 1) / d.sms), w256 = double((t256 + d.sms - 1) / d.sms) * 1.8;
   return w256 < w128 ? 256 : 128;
+}
+
+template <int BN>
+void launch_bn(const GemmParams& p, cudaStream_t s) {
+  const int layout = (p.trans_a ? 2 : 0) + (p.trans_b ? 1 : 0);
+  switch (layout) {
+    case 0: launch_typed<BN, 0, 0>(p, s); break;
+    case 1: launch_typed<BN, 0, 1>(p, s); break;
+    case 2: launch_typed<BN, 1, 0>(p, s); break;
+    default: launch_typed<BN, 1, 1>(p, s); break;
+  }
 }
 
 }  // namespace
