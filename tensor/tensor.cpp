@@ -218,15 +218,61 @@ void copy_to_half(const Tensor& dst, const Tensor& src) {
 
 }  // namespace
 
+namespace {
+
+DeviceTensorOps& device_tensor_ops() {
+  static DeviceTensorOps ops;
+  return ops;
+}
+
+const DeviceTensorOps& device_ops_or_throw(const char* op) {
+  const DeviceTensorOps& ops = device_tensor_ops();
+  if (!cuda_allocator() || !ops.copy)
+    throw std::runtime_error(std::string(op) + ": a cuda tensor, but no CUDA backend is registered (a build without CUDA, or vigt::cuda::init() was not called)");
+  return ops;
+}
+
+void raw_copy(const Tensor& dst, const Tensor& src) {
+  cuda_allocator()->copy(dst.raw_data(), dst.device(), src.raw_data(), src.device(), size_t(src.numel()) * src.element_size());
+}
+
+// A copy that involves the device. Host<->device moves one contiguous block of src's dtype;
+// strides and dtype conversion are done by the device copy kernel (or the CPU loop) on one side.
+void copy_with_device(const Tensor& dst, const Tensor& src) {
+  const DeviceTensorOps& ops = device_ops_or_throw("copy_into");
+  if (dst.device() == Device::cuda && src.device() == Device::cuda) {
+    ops.copy(dst, src);
+    return;
+  }
+  if (dst.device() == Device::cuda) {  // host -> device
+    const Tensor s = contiguous_copy(src);
+    if (dst.is_contiguous() && dst.dtype() == s.dtype()) return raw_copy(dst, s);
+    Tensor stage = empty(s.shape(), s.dtype(), Device::cuda);
+    raw_copy(stage, s);
+    ops.copy(dst, stage);
+    return;
+  }
+  // device -> host
+  Tensor s = src;
+  if (!s.is_contiguous()) {
+    s = empty(src.shape(), src.dtype(), Device::cuda);
+    ops.copy(s, src);
+  }
+  if (dst.is_contiguous() && dst.dtype() == s.dtype()) return raw_copy(dst, s);
+  Tensor stage = empty(s.shape(), s.dtype(), Device::cpu);
+  raw_copy(stage, s);
+  copy_into(dst, stage);
+}
+
+}  // namespace
+
+void register_cuda_tensor_ops(DeviceTensorOps ops) { device_tensor_ops() = std::move(ops); }
+
 void copy_into(const Tensor& dst, const Tensor& src) {
   if (dst.shape() != src.shape())
     throw std::invalid_argument("copy_into: shape " + shape_str(src.shape()) + " into " + shape_str(dst.shape()));
   if (dst.device() != Device::cpu || src.device() != Device::cpu) {
-    const DeviceAllocatorHooks* hooks = cuda_allocator();
-    if (!hooks) throw std::runtime_error("copy_into: a cuda tensor in a build without a CUDA backend");
-    if (dst.dtype() != src.dtype() || !dst.is_contiguous() || !src.is_contiguous())
-      throw std::invalid_argument("copy_into across devices needs equal dtypes and contiguous tensors");
-    hooks->copy(dst.raw_data(), dst.device(), src.raw_data(), src.device(), size_t(src.numel()) * src.element_size());
+    if (dst.numel() > 0) copy_with_device(dst, src);
     dst.bump_version();
     return;
   }
@@ -245,11 +291,8 @@ void copy_into(const Tensor& dst, const Tensor& src) {
 Tensor contiguous_copy(const Tensor& t) {
   if (t.is_contiguous()) return t;
   Tensor out = empty(t.shape(), t.dtype(), t.device());
-  if (t.device() == Device::cpu) {
-    copy_into(out, t);
-    return out;
-  }
-  throw std::runtime_error("contiguous_copy: strided cuda copies are done by the CUDA backend (kernels/cuda)");
+  copy_into(out, t);
+  return out;
 }
 
 Tensor cast(const Tensor& t, DType dtype) {
@@ -267,8 +310,8 @@ Tensor to_device(const Tensor& t, Device device) {
 
 void fill(const Tensor& t, double value) {
   if (t.device() != Device::cpu) {
-    Tensor host = full(t.shape(), value, t.dtype(), Device::cpu);
-    copy_into(t, host);
+    if (t.numel() > 0) device_ops_or_throw("fill").fill(t, value);
+    t.bump_version();
     return;
   }
   if (t.dtype() == DType::bf16 || t.dtype() == DType::f16) {

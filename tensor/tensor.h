@@ -10,6 +10,7 @@
 // This layer knows nothing about gradients beyond the slots that autograd fills in
 // (AutogradMeta below); all differentiable ops live in autograd/ops.
 #include <cstdint>
+#include <functional>
 #include <initializer_list>
 #include <memory>
 #include <stdexcept>
@@ -143,6 +144,16 @@ Tensor cast(const Tensor& t, DType dtype);       // always a new tensor
 Tensor to_device(const Tensor& t, Device device);  // always a new tensor
 // Sets every element to `value`. Bumps the version.
 void fill(const Tensor& t, double value);
+
+// The CUDA backend registers its device-side copy (any strides, any dtype pair, both tensors on
+// the device) and fill here when vigt::cuda::init() runs (kernels/cuda/copy.cu), so that
+// copy_into, contiguous_copy, cast and fill work on device tensors without this layer depending
+// on the CUDA runtime.
+struct DeviceTensorOps {
+  std::function<void(const Tensor& dst, const Tensor& src)> copy;
+  std::function<void(const Tensor& t, double value)> fill;
+};
+void register_cuda_tensor_ops(DeviceTensorOps ops);
 
 // Readable printing: shape, dtype, and the values (elided past `max_per_dim` per dimension).
 std::string to_string(const Tensor& t, int64_t max_per_dim = 6);

@@ -17,7 +17,7 @@ namespace vigt {
 namespace ops_detail {
 
 void check_attention_inputs(const Tensor& q, const Tensor& k, const Tensor& v, const Tensor& mask) {
-  ops_detail::common_device("attention", {&q, &k, &v, &mask});
+  ops_detail::device_of("attention", {&q, &k, &v, &mask});
   ops_detail::floating("attention", q);
   ops_detail::same_dtype("attention", q, k);
   ops_detail::same_dtype("attention", q, v);
@@ -56,21 +56,27 @@ Tensor attention_composed(const Tensor& q, const Tensor& k, const Tensor& v, con
   // Masks are constants: built directly, [B, 1, 1, Lk] and [B, 1, 1, 1], broadcast by where().
   Tensor pad = zeros({batch, 1, 1, lk}, DType::u8);
   Tensor dead = zeros({batch, 1, 1, 1}, DType::u8);
-  const uint8_t* mp = key_padding_mask.data<uint8_t>();
+  // Built on the host (a [B, Lk] mask is small) and moved to q's device.
+  const Tensor mask_host = key_padding_mask.device() == Device::cpu ? key_padding_mask : to_device(key_padding_mask, Device::cpu);
+  const uint8_t* mp = mask_host.data<uint8_t>();
   uint8_t* pp = pad.data<uint8_t>();
   uint8_t* dp = dead.data<uint8_t>();
   bool any_dead = false;
   for (int64_t b = 0; b < batch; ++b) {
     bool all = true;
-    for (int64_t j = 0; j < lk; ++j) all = all && mp[b * key_padding_mask.strides()[0] + j * key_padding_mask.strides()[1]] != 0;
+    for (int64_t j = 0; j < lk; ++j) all = all && mp[b * mask_host.strides()[0] + j * mask_host.strides()[1]] != 0;
     dp[b] = all ? 1 : 0;
     any_dead = any_dead || all;
     // A fully padded row keeps its (finite) scores: the softmax stays NaN-free, the weights are zeroed below.
-    for (int64_t j = 0; j < lk; ++j) pp[b * lk + j] = !all && mp[b * key_padding_mask.strides()[0] + j * key_padding_mask.strides()[1]] != 0;
+    for (int64_t j = 0; j < lk; ++j) pp[b * lk + j] = !all && mp[b * mask_host.strides()[0] + j * mask_host.strides()[1]] != 0;
   }
-  const Tensor neg_inf = full({}, -std::numeric_limits<double>::infinity(), q.dtype());
+  if (q.device() != Device::cpu) {
+    pad = to_device(pad, q.device());
+    dead = to_device(dead, q.device());
+  }
+  const Tensor neg_inf = full({}, -std::numeric_limits<double>::infinity(), q.dtype(), q.device());
   Tensor weights = softmax(where(pad, neg_inf, scores), -1);
-  if (any_dead) weights = where(dead, zeros({}, q.dtype()), weights);
+  if (any_dead) weights = where(dead, zeros({}, q.dtype(), q.device()), weights);
   return matmul(weights, v);
 }
 

@@ -8,6 +8,7 @@
 #include "autograd/ops/dispatch.h"
 #include "autograd/saved_tensor.h"
 #include "kernels/cpu/conv.h"
+#include "kernels/cuda/conv.h"
 
 namespace vigt {
 
@@ -27,7 +28,7 @@ cpu::Conv2dGeometry geometry(const Tensor& w, std::array<int64_t, 2> stride, std
 // Shared argument checks; `in_dim` is the weight dim that must equal x's channels (1 for conv2d's
 // [O, C, kh, kw], 0 for conv_transpose2d's [C, O, kh, kw]).
 void check_args(const char* op, const Tensor& x, const Tensor& w, const Tensor& bias, int64_t in_dim) {
-  ops_detail::common_device(op, {&x, &w, &bias});
+  ops_detail::device_of(op, {&x, &w, &bias});
   ops_detail::floating(op, x);
   ops_detail::same_dtype(op, x, w);
   if (bias.defined()) ops_detail::same_dtype(op, x, bias);
@@ -56,10 +57,12 @@ struct ConvBackward final : Node {
     const Tensor& wv = w.unpack(name());
     Tensor gx, gw, gb;
     if (!grads[0].defined()) return {gx, gw, gb};
-    if (x_needs) gx = empty(xv.shape(), xv.dtype());
-    if (w_needs) gw = empty(wv.shape(), wv.dtype());
-    if (b_needs) gb = empty({wv.size(transposed ? 1 : 0)}, wv.dtype());
-    if (transposed) cpu::conv_transpose2d_backward(grads[0], xv, wv, g, gx, gw, gb);
+    const Device dev = xv.device();
+    if (x_needs) gx = empty(xv.shape(), xv.dtype(), dev);
+    if (w_needs) gw = empty(wv.shape(), wv.dtype(), dev);
+    if (b_needs) gb = empty({wv.size(transposed ? 1 : 0)}, wv.dtype(), dev);
+    if (dev == Device::cuda) transposed ? cuda::conv_transpose2d_backward(grads[0], xv, wv, g, gx, gw, gb) : cuda::conv2d_backward(grads[0], xv, wv, g, gx, gw, gb);
+    else if (transposed) cpu::conv_transpose2d_backward(grads[0], xv, wv, g, gx, gw, gb);
     else cpu::conv2d_backward(grads[0], xv, wv, g, gx, gw, gb);
     return {gx, gw, gb};
   }
@@ -80,8 +83,9 @@ Tensor conv2d(const Tensor& x, const Tensor& w, const Tensor& bias, std::array<i
   const cpu::Conv2dGeometry g = geometry(w, stride, padding);
   int64_t ho, wo;
   cpu::conv2d_output_size(g, x.size(2), x.size(3), ho, wo, "conv2d");
-  Tensor out = empty({x.size(0), w.size(0), ho, wo}, x.dtype());
-  cpu::conv2d_forward(x, w, bias, g, out);
+  Tensor out = empty({x.size(0), w.size(0), ho, wo}, x.dtype(), x.device());
+  if (x.device() == Device::cuda) cuda::conv2d_forward(x, w, bias, g, out);
+  else cpu::conv2d_forward(x, w, bias, g, out);
   if (autograd::needs_grad({x, w, bias})) autograd::record(std::make_shared<ConvBackward>(false, x, w, bias, g), {x, w, bias}, {out});
   return out;
 }
@@ -100,8 +104,9 @@ Tensor conv_transpose2d(const Tensor& x, const Tensor& w, const Tensor& bias, st
   if (ho < 1 || wo < 1)
     throw std::invalid_argument("conv_transpose2d: output size " + std::to_string(ho) + "x" + std::to_string(wo) + " is not positive for x " +
                                 shape_str(x.shape()) + " and w " + shape_str(w.shape()));
-  Tensor out = empty({x.size(0), w.size(1), ho, wo}, x.dtype());
-  cpu::conv_transpose2d_forward(x, w, bias, g, out);
+  Tensor out = empty({x.size(0), w.size(1), ho, wo}, x.dtype(), x.device());
+  if (x.device() == Device::cuda) cuda::conv_transpose2d_forward(x, w, bias, g, out);
+  else cpu::conv_transpose2d_forward(x, w, bias, g, out);
   if (autograd::needs_grad({x, w, bias})) autograd::record(std::make_shared<ConvBackward>(true, x, w, bias, g), {x, w, bias}, {out});
   return out;
 }

@@ -8,6 +8,7 @@
 #include "autograd/ops/dispatch.h"
 #include "autograd/saved_tensor.h"
 #include "kernels/cpu/grid_sample.h"
+#include "kernels/cuda/grid_sample.h"
 
 namespace vigt {
 
@@ -31,9 +32,10 @@ struct GridSampleBackward final : Node {
     const Tensor& gv = grid.unpack(name());
     Tensor gx, gg;
     if (!grads[0].defined()) return {gx, gg};
-    if (x_needs) gx = empty(xv.shape(), xv.dtype());
-    if (grid_needs) gg = empty(gv.shape(), gv.dtype());
-    cpu::grid_sample_backward(grads[0], xv, gv, padding, align_corners, gx, gg);
+    if (x_needs) gx = empty(xv.shape(), xv.dtype(), xv.device());
+    if (grid_needs) gg = empty(gv.shape(), gv.dtype(), gv.device());
+    if (xv.device() == Device::cuda) cuda::grid_sample_backward(grads[0], xv, gv, padding, align_corners, gx, gg);
+    else cpu::grid_sample_backward(grads[0], xv, gv, padding, align_corners, gx, gg);
     return {gx, gg};
   }
 };
@@ -43,7 +45,7 @@ struct GridSampleBackward final : Node {
 Tensor grid_sample(const Tensor& x, const Tensor& grid, GridSamplePadding padding, bool align_corners) {
   profile::ProfileScope scope("grid_sample");
   const char* op = "grid_sample";
-  ops_detail::common_device(op, {&x, &grid});
+  const Device dev = ops_detail::device_of(op, {&x, &grid});
   ops_detail::floating(op, x);
   ops_detail::same_dtype(op, x, grid);
   if (x.dim() != 4) throw std::invalid_argument(std::string(op) + ": x must be [N, C, H, W], got " + shape_str(x.shape()));
@@ -53,8 +55,9 @@ Tensor grid_sample(const Tensor& x, const Tensor& grid, GridSamplePadding paddin
     throw std::invalid_argument(std::string(op) + ": batch sizes differ: x " + shape_str(x.shape()) + ", grid " + shape_str(grid.shape()));
   if (x.size(2) < 1 || x.size(3) < 1) throw std::invalid_argument(std::string(op) + ": empty input plane " + shape_str(x.shape()));
   const cpu::GridPadding pad = kernel_padding(padding);
-  Tensor out = empty({x.size(0), x.size(1), grid.size(1), grid.size(2)}, x.dtype());
-  cpu::grid_sample_forward(x, grid, pad, align_corners, out);
+  Tensor out = empty({x.size(0), x.size(1), grid.size(1), grid.size(2)}, x.dtype(), dev);
+  if (dev == Device::cuda) cuda::grid_sample_forward(x, grid, pad, align_corners, out);
+  else cpu::grid_sample_forward(x, grid, pad, align_corners, out);
   if (autograd::needs_grad({x, grid})) autograd::record(std::make_shared<GridSampleBackward>(x, grid, pad, align_corners), {x, grid}, {out});
   return out;
 }

@@ -6,6 +6,7 @@
 #include "autograd/ops/view_ops.h"
 #include "autograd/saved_tensor.h"
 #include "kernels/cpu/index.h"
+#include "kernels/cuda/index.h"
 #include "tensor/view.h"
 
 namespace vigt {
@@ -41,7 +42,10 @@ struct SplitBackward final : Node {
   SplitBackward(int64_t dim, std::vector<int64_t> sizes, DType dtype) : dim(dim), sizes(std::move(sizes)), dtype(dtype) {}
   std::string name() const override { return "split_backward"; }
   std::vector<Tensor> apply(std::vector<Tensor> g) override {
-    Tensor gx = zeros(input_shapes[0], dtype);
+    Device dev = Device::cpu;
+    for (const Tensor& gi : g)
+      if (gi.defined()) dev = gi.device();
+    Tensor gx = zeros(input_shapes[0], dtype, dev);
     int64_t start = 0;
     for (size_t i = 0; i < sizes.size(); ++i) {
       if (g[i].defined()) copy_into(view::narrow(gx, dim, start, sizes[i]), g[i]);  // undefined: zeros
@@ -61,7 +65,8 @@ struct IndexSelectBackward final : Node {
   void release_saved() override { idx.reset(); }
   std::vector<Tensor> apply(std::vector<Tensor> g) override {
     Tensor gx = zeros(input_shapes[0], g[0].dtype(), g[0].device());
-    cpu::index_add(gx, dim, idx.unpack(name()), g[0]);
+    if (gx.device() == Device::cuda) cuda::index_add(gx, dim, idx.unpack(name()), g[0]);
+    else cpu::index_add(gx, dim, idx.unpack(name()), g[0]);
     return {gx, Tensor()};
   }
 };
@@ -74,7 +79,8 @@ struct GatherBackward final : Node {
   void release_saved() override { idx.reset(); }
   std::vector<Tensor> apply(std::vector<Tensor> g) override {
     Tensor gx = zeros(input_shapes[0], g[0].dtype(), g[0].device());
-    cpu::scatter_add(gx, dim, idx.unpack(name()), g[0]);
+    if (gx.device() == Device::cuda) cuda::scatter_add(gx, dim, idx.unpack(name()), g[0]);
+    else cpu::scatter_add(gx, dim, idx.unpack(name()), g[0]);
     return {gx, Tensor()};
   }
 };
@@ -92,7 +98,9 @@ struct ScatterAddBackward final : Node {
       const Tensor& iv = idx.unpack(name());
       gsrc = zeros(input_shapes[2], g[0].dtype(), g[0].device());
       // Only src's leading idx-shaped part was read; the rest of src gets zero gradient.
-      cpu::gather(g[0], dim, iv, view::as_strided(gsrc, iv.shape(), gsrc.strides(), 0));
+      const Tensor part = view::as_strided(gsrc, iv.shape(), gsrc.strides(), 0);
+      if (gsrc.device() == Device::cuda) cuda::gather(g[0], dim, iv, part);
+      else cpu::gather(g[0], dim, iv, part);
     }
     return {x_needs ? g[0] : Tensor(), Tensor(), gsrc};
   }
@@ -125,7 +133,7 @@ Tensor concat(const std::vector<Tensor>& tensors, int64_t dim_in) {
   std::vector<int64_t> sizes;
   for (size_t i = 0; i < tensors.size(); ++i) {
     const Tensor& t = tensors[i];
-    ops_detail::common_device("concat", {&first, &t});
+    ops_detail::device_of("concat", {&first, &t});
     ops_detail::same_dtype("concat", first, t);
     bool ok = t.dim() == first.dim();
     for (int64_t d = 0; ok && d < t.dim(); ++d) ok = d == dim || t.shape()[d] == first.shape()[d];
@@ -180,16 +188,16 @@ std::vector<Tensor> split(const Tensor& x, const std::vector<int64_t>& sizes, in
 }
 
 Tensor index_select(const Tensor& x, int64_t dim_in, const Tensor& idx_in) {
-  ops_detail::common_device("index_select", {&x, &idx_in});
+  const bool gpu = ops_detail::device_of("index_select", {&x, &idx_in}) == Device::cuda;
   if (x.dim() == 0) throw std::invalid_argument("index_select: x must have at least one dim");
   if (idx_in.dim() > 1) throw std::invalid_argument("index_select: index must be 1-D, got " + shape_str(idx_in.shape()));
   const int64_t dim = wrap_dim(dim_in, x.dim(), "index_select");
   const Tensor idx = idx_in.dim() == 0 ? view::reshape_view(idx_in, {1}) : idx_in;
-  cpu::check_indices(idx, x.shape()[dim], "index_select");
+  gpu ? cuda::check_indices(idx, x.shape()[dim], "index_select") : cpu::check_indices(idx, x.shape()[dim], "index_select");
   Shape shape = x.shape();
   shape[dim] = idx.shape()[0];
   Tensor out = empty(shape, x.dtype(), x.device());
-  cpu::index_select(x, dim, idx, out);
+  gpu ? cuda::index_select(x, dim, idx, out) : cpu::index_select(x, dim, idx, out);
   if (autograd::needs_grad({x})) {
     ops_detail::floating("index_select", x);
     autograd::record(std::make_shared<IndexSelectBackward>(dim, idx), {x, idx_in}, {out});
@@ -198,13 +206,13 @@ Tensor index_select(const Tensor& x, int64_t dim_in, const Tensor& idx_in) {
 }
 
 Tensor gather(const Tensor& x, int64_t dim_in, const Tensor& idx) {
-  ops_detail::common_device("gather", {&x, &idx});
+  const bool gpu = ops_detail::device_of("gather", {&x, &idx}) == Device::cuda;
   check_index_rank("gather", x, idx);
   const int64_t dim = wrap_dim(dim_in, x.dim(), "gather");
   check_fits("gather", idx, x, dim, true, "x");
-  cpu::check_indices(idx, x.shape()[dim], "gather");
+  gpu ? cuda::check_indices(idx, x.shape()[dim], "gather") : cpu::check_indices(idx, x.shape()[dim], "gather");
   Tensor out = empty(idx.shape(), x.dtype(), x.device());
-  cpu::gather(x, dim, idx, out);
+  gpu ? cuda::gather(x, dim, idx, out) : cpu::gather(x, dim, idx, out);
   if (autograd::needs_grad({x})) {
     ops_detail::floating("gather", x);
     autograd::record(std::make_shared<GatherBackward>(dim, idx), {x, idx}, {out});
@@ -213,7 +221,7 @@ Tensor gather(const Tensor& x, int64_t dim_in, const Tensor& idx) {
 }
 
 Tensor scatter_add(const Tensor& x, int64_t dim_in, const Tensor& idx, const Tensor& src) {
-  ops_detail::common_device("scatter_add", {&x, &idx, &src});
+  const bool gpu = ops_detail::device_of("scatter_add", {&x, &idx, &src}) == Device::cuda;
   ops_detail::same_dtype("scatter_add", x, src);
   ops_detail::floating("scatter_add", x);
   check_index_rank("scatter_add", x, idx);
@@ -221,10 +229,10 @@ Tensor scatter_add(const Tensor& x, int64_t dim_in, const Tensor& idx, const Ten
   const int64_t dim = wrap_dim(dim_in, x.dim(), "scatter_add");
   check_fits("scatter_add", idx, x, dim, true, "x");
   check_fits("scatter_add", idx, src, dim, false, "src");
-  cpu::check_indices(idx, x.shape()[dim], "scatter_add");
+  gpu ? cuda::check_indices(idx, x.shape()[dim], "scatter_add") : cpu::check_indices(idx, x.shape()[dim], "scatter_add");
   Tensor out = empty(x.shape(), x.dtype(), x.device());
   copy_into(out, x);
-  cpu::scatter_add(out, dim, idx, src);
+  gpu ? cuda::scatter_add(out, dim, idx, src) : cpu::scatter_add(out, dim, idx, src);
   if (autograd::needs_grad({x, src}))
     autograd::record(std::make_shared<ScatterAddBackward>(dim, idx, x.requires_grad(), src.requires_grad()), {x, idx, src}, {out});
   return out;

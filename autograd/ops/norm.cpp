@@ -6,6 +6,7 @@
 #include "autograd/ops/dispatch.h"
 #include "autograd/saved_tensor.h"
 #include "kernels/cpu/layer_norm.h"
+#include "kernels/cuda/layer_norm.h"
 
 namespace vigt {
 
@@ -30,7 +31,8 @@ struct LayerNormBackward final : Node {
     Tensor gx = empty(xv.shape(), xv.dtype(), xv.device());
     Tensor gw = w_needs ? empty({c}, xv.dtype(), xv.device()) : Tensor();
     Tensor gb = b_needs ? empty({c}, xv.dtype(), xv.device()) : Tensor();
-    cpu::layer_norm_backward(g[0], xv, wv, mean.unpack(name()), rstd.unpack(name()), gx, gw, gb);
+    if (xv.device() == Device::cuda) cuda::layer_norm_backward(g[0], xv, wv, mean.unpack(name()), rstd.unpack(name()), gx, gw, gb);
+    else cpu::layer_norm_backward(g[0], xv, wv, mean.unpack(name()), rstd.unpack(name()), gx, gw, gb);
     return {x_needs ? gx : Tensor(), gw, gb};
   }
 };
@@ -40,7 +42,7 @@ struct LayerNormBackward final : Node {
 Tensor layer_norm(const Tensor& x, const Tensor& weight, const Tensor& bias, double eps) {
   profile::ProfileScope scope("layer_norm");
   const char* op = "layer_norm";
-  ops_detail::common_device(op, {&x, &weight, &bias});
+  const Device dev = ops_detail::device_of(op, {&x, &weight, &bias});
   ops_detail::floating(op, x);
   if (x.dim() < 1) throw std::invalid_argument("layer_norm: x must have at least one dim, got a scalar");
   const int64_t c = x.shape().back();
@@ -57,7 +59,8 @@ Tensor layer_norm(const Tensor& x, const Tensor& weight, const Tensor& bias, dou
   Tensor y = empty(x.shape(), x.dtype(), x.device());
   Tensor mean = empty(rows, x.dtype(), x.device());
   Tensor rstd = empty(rows, x.dtype(), x.device());
-  cpu::layer_norm_forward(x, weight, bias, eps, y, mean, rstd);
+  if (dev == Device::cuda) cuda::layer_norm_forward(x, weight, bias, eps, y, mean, rstd);
+  else cpu::layer_norm_forward(x, weight, bias, eps, y, mean, rstd);
   if (autograd::needs_grad({x, weight, bias}))
     autograd::record(std::make_shared<LayerNormBackward>(x, weight, bias, mean, rstd), {x, weight, bias}, {y});
   return y;

@@ -7,6 +7,7 @@
 #include "autograd/ops/view_ops.h"
 #include "autograd/saved_tensor.h"
 #include "kernels/cpu/reduce.h"
+#include "kernels/cuda/reduce.h"
 #include "tensor/view.h"
 
 namespace vigt {
@@ -71,11 +72,12 @@ struct ExtremumBackward final : Node {
 
 Tensor reduce_op(cpu::ReduceOp op, const Tensor& x, const std::vector<int64_t>& dims_in, bool keepdim, const char* name) {
   profile::ProfileScope scope("reduce");
-  ops_detail::common_device(name, {&x});
+  const Device dev = ops_detail::device_of(name, {&x});
   ops_detail::floating(name, x);
   const std::vector<int64_t> dims = normalize_dims(x, dims_in, name);
   Tensor out = empty(keepdim_shape(x.shape(), dims), x.dtype(), x.device());
-  cpu::reduce(op, x, dims, out);
+  if (dev == Device::cuda) cuda::reduce(op, x, dims, out);
+  else cpu::reduce(op, x, dims, out);
   Tensor saved_out = out;
   if (!keepdim) out = view::reshape_view(out, dropped_shape(x.shape(), dims));
   if (autograd::needs_grad({x})) {

@@ -8,6 +8,7 @@
 #include "autograd/engine.h"
 #include "autograd/ops/dispatch.h"
 #include "kernels/cpu/resize.h"
+#include "kernels/cuda/resize.h"
 
 namespace vigt {
 
@@ -20,7 +21,7 @@ namespace {
 const char* op_name(ResizeMode mode) { return mode == ResizeMode::bilinear ? "interpolate_bilinear" : "interpolate_bicubic"; }
 
 void check_input(const char* op, const Tensor& x) {
-  ops_detail::common_device(op, {&x});
+  ops_detail::device_of(op, {&x});
   ops_detail::floating(op, x);
   if (x.dim() != 4 || x.size(2) < 1 || x.size(3) < 1)
     throw std::invalid_argument(std::string(op) + ": x must be [N, C, H, W] with H, W >= 1, got " + shape_str(x.shape()));
@@ -46,16 +47,18 @@ struct ResizeBackward final : Node {
   std::string name() const override { return std::string(op_name(mode)) + "_backward"; }
   std::vector<Tensor> apply(std::vector<Tensor> grads) override {
     if (!grads[0].defined()) return {Tensor()};
-    Tensor gx = empty(input_shapes[0], grads[0].dtype());
-    cpu::resize_backward(mode, grads[0], ah, aw, gx);
+    Tensor gx = empty(input_shapes[0], grads[0].dtype(), grads[0].device());
+    if (gx.device() == Device::cuda) cuda::resize_backward(mode, grads[0], ah, aw, gx);
+    else cpu::resize_backward(mode, grads[0], ah, aw, gx);
     return {gx};
   }
 };
 
 Tensor resize_op(ResizeMode mode, const Tensor& x, const ResizeAxis& ah, const ResizeAxis& aw) {
   profile::ProfileScope scope("interpolate");
-  Tensor out = empty({x.size(0), x.size(1), ah.out, aw.out}, x.dtype());
-  cpu::resize_forward(mode, x, ah, aw, out);
+  Tensor out = empty({x.size(0), x.size(1), ah.out, aw.out}, x.dtype(), x.device());
+  if (x.device() == Device::cuda) cuda::resize_forward(mode, x, ah, aw, out);
+  else cpu::resize_forward(mode, x, ah, aw, out);
   if (autograd::needs_grad({x})) autograd::record(std::make_shared<ResizeBackward>(mode, ah, aw), {x}, {out});
   return out;
 }
@@ -91,8 +94,9 @@ Tensor interpolate_bicubic_scale(const Tensor& x, std::array<double, 2> scale_fa
 struct AntialiasBackward final : autograd::Node {
   std::string name() const override { return "interpolate_bilinear_antialias_backward"; }
   std::vector<Tensor> apply(std::vector<Tensor> g) override {
-    Tensor gx = empty(input_shapes[0], g[0].dtype());
-    cpu::resize_bilinear_antialias_backward(g[0], gx);
+    Tensor gx = empty(input_shapes[0], g[0].dtype(), g[0].device());
+    if (gx.device() == Device::cuda) cuda::resize_bilinear_antialias_backward(g[0], gx);
+    else cpu::resize_bilinear_antialias_backward(g[0], gx);
     return {gx};
   }
 };
@@ -103,8 +107,9 @@ Tensor interpolate_bilinear_antialias(const Tensor& x, std::array<int64_t, 2> si
   check_input(op, x);
   size_axis(op, x.size(2), size[0], false);
   size_axis(op, x.size(3), size[1], false);
-  Tensor out = empty({x.size(0), x.size(1), size[0], size[1]}, x.dtype());
-  cpu::resize_bilinear_antialias_forward(x, size[0], size[1], out);
+  Tensor out = empty({x.size(0), x.size(1), size[0], size[1]}, x.dtype(), x.device());
+  if (x.device() == Device::cuda) cuda::resize_bilinear_antialias_forward(x, size[0], size[1], out);
+  else cpu::resize_bilinear_antialias_forward(x, size[0], size[1], out);
   if (autograd::needs_grad({x})) autograd::record(std::make_shared<AntialiasBackward>(), {x}, {out});
   return out;
 }

@@ -6,10 +6,13 @@
 #include <unordered_map>
 #include <vector>
 
+#include "kernels/cuda/copy.h"
 #include "tensor/allocator.h"
 #include "tensor/storage.h"
 
 namespace vigt::cuda {
+
+void synchronize() { VIGT_CUDA_CHECK(cudaDeviceSynchronize()); }
 
 void check(int status, const char* call, const char* file, int line) {
   if (status == cudaSuccess) return;
@@ -90,6 +93,8 @@ void device_deallocate(void* ptr, size_t nbytes) {
 void copy(void* dst, Device dst_device, const void* src, Device src_device, size_t nbytes) {
   const cudaMemcpyKind kind = dst_device == Device::cuda ? (src_device == Device::cuda ? cudaMemcpyDeviceToDevice : cudaMemcpyHostToDevice)
                                                          : (src_device == Device::cuda ? cudaMemcpyDeviceToHost : cudaMemcpyHostToHost);
+  // cudaMemcpy orders itself after the kernels queued on the default stream, which every kernel
+  // here uses, so a device->host copy sees their results.
   VIGT_CUDA_CHECK(cudaMemcpy(dst, src, nbytes, kind));
 }
 
@@ -100,6 +105,7 @@ void init() {
   std::call_once(once, [] {
     if (!available()) throw CudaError("no CUDA device: this machine has no GPU or no driver");
     register_cuda_allocator({device_allocate, device_deallocate, copy});
+    register_cuda_tensor_ops({copy_strided, fill});
   });
 }
 

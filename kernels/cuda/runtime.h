@@ -3,7 +3,11 @@
 // allocator that the tensor layer uses for Device::cuda storage (tensor/storage.h hooks).
 //
 // init() registers the allocator and the host<->device copy with the tensor layer; until it runs,
-// a CUDA tensor is refused with a clear error. CPU-only builds do not have this library at all.
+// a CUDA tensor is refused with a clear error. init() also registers the device copy and fill
+// (kernels/cuda/copy.h) with the tensor layer. Every kernel runs on the default stream, so
+// kernels and host<->device copies are ordered; synchronize() waits for all of them. In a build
+// without nvcc this header stays and kernels/cuda/stub/no_cuda.cpp answers: available() is false
+// and everything else throws CudaError saying the build has no CUDA.
 #include <cstddef>
 #include <stdexcept>
 #include <string>
@@ -19,6 +23,8 @@ bool available();        // device_count() > 0
 std::string device_name(int device = 0);
 // Registers the device allocator with the tensor layer (idempotent). Throws CudaError when no GPU.
 void init();
+// Waits for every queued kernel and copy; throws CudaError for an asynchronous kernel fault.
+void synchronize();
 
 struct DeviceAllocatorStats {
   size_t current_bytes = 0, peak_bytes = 0, cached_bytes = 0;

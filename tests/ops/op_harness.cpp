@@ -5,6 +5,7 @@
 #include <sstream>
 
 #include "autograd/ops/ops.h"
+#include "kernels/cuda/runtime.h"
 #include "tensor/random.h"
 #include "tensor/view.h"
 
@@ -55,8 +56,8 @@ std::vector<Tensor> make_inputs(const OpCase& c, DType dtype, bool with_grad) {
   return ins;
 }
 
-void check_close(const Tensor& actual, const Tensor& expected, double rtol, double atol, const std::string& what) {
-  REQUIRE_MESSAGE(actual.shape() == expected.shape(), what << ": shape " << shape_str(actual.shape()) << ", expected " << shape_str(expected.shape()));
+std::string close_report(const Tensor& actual, const Tensor& expected, double rtol, double atol, const std::string& what) {
+  if (actual.shape() != expected.shape()) return what + ": shape " + shape_str(actual.shape()) + ", expected " + shape_str(expected.shape());
   const auto a = to_vector(actual), e = to_vector(expected);
   size_t bad = 0, worst = 0;
   double worst_excess = -1;
@@ -69,9 +70,16 @@ void check_close(const Tensor& actual, const Tensor& expected, double rtol, doub
       if (!(err - tol <= worst_excess)) { worst_excess = err - tol; worst = i; }
     }
   }
+  if (!bad) return "";
   std::ostringstream msg;
-  if (bad) msg << what << ": " << bad << " of " << a.size() << " elements off; worst at flat index " << worst << ": got " << flat_value(a, worst) << ", expected " << flat_value(e, worst) << " (rtol " << rtol << ", atol " << atol << ")";
-  CHECK_MESSAGE(bad == 0, msg.str());
+  msg << what << ": " << bad << " of " << a.size() << " elements off; worst at flat index " << worst << ": got " << flat_value(a, worst) << ", expected " << flat_value(e, worst) << " (rtol " << rtol << ", atol " << atol << ")";
+  return msg.str();
+}
+
+void check_close(const Tensor& actual, const Tensor& expected, double rtol, double atol, const std::string& what) {
+  REQUIRE_MESSAGE(actual.shape() == expected.shape(), what << ": shape " << shape_str(actual.shape()) << ", expected " << shape_str(expected.shape()));
+  const std::string report = close_report(actual, expected, rtol, atol, what);
+  CHECK_MESSAGE(report.empty(), report);
 }
 
 void check_forward(const OpCase& c) {
@@ -153,9 +161,74 @@ void check_noncontiguous(const OpCase& c) {
   }
 }
 
+// Tolerances of the GPU-vs-CPU comparison.
+//  - Forward, f32: the case's own (rtol, atol) bound the distance of a correct f32 computation from
+//    the exact value (check_forward enforces it on the CPU); a correct GPU run is also within it,
+//    but rounds differently (another summation order, CUDA's libm - within 1-2 ulp like glibc's -,
+//    FMA contraction), so by the triangle inequality the two runs are within twice the bound.
+//  - Forward, f64: the same argument on check_forward's f64 bound (1e-10, 1e-12).
+//  - Gradients, f64: the same f64 formulas in another summation order (tree reductions instead of
+//    serial loops): error <= n eps sum|terms| ~ 1e4 * 1.1e-16 * 1e2 = 1e-10 at the largest case
+//    sizes here; a wrong kernel is off by O(1), so 1e-9 relative + 1e-10 absolute still catches it.
+constexpr double kF64Rtol = 2e-10, kF64Atol = 2e-12, kGradRtol = 1e-9, kGradAtol = 1e-10;
+
+std::vector<std::string> cuda_parity_errors(const OpCase& c) {
+  std::vector<std::string> errors;
+  cuda::init();
+  for (const DType dtype : {DType::f32, DType::f64}) {
+    const std::string tag = c.name + " [" + dtype_name(dtype) + "]";
+    const bool grads = dtype == DType::f64 && c.gradcheck;
+    try {
+      std::vector<Tensor> host = make_inputs(c, dtype, grads);
+      std::vector<Tensor> dev;
+      for (const Tensor& t : host) {
+        Tensor d = to_device(t.detach(), Device::cuda);
+        if (t.requires_grad()) d.set_requires_grad(true);
+        dev.push_back(d);
+      }
+      Tensor y_host = c.op(host);
+      Tensor y_dev = c.op(dev);
+      if (y_dev.device() != Device::cuda) {
+        errors.push_back(tag + ": the op returned a " + device_name(y_dev.device()) + " tensor for cuda inputs");
+        continue;
+      }
+      const double rtol = dtype == DType::f32 ? 2 * c.rtol : kF64Rtol, atol = dtype == DType::f32 ? 2 * c.atol : kF64Atol;
+      std::string r = close_report(y_dev, y_host, rtol, atol, tag + " forward (cuda vs cpu)");
+      if (!r.empty()) errors.push_back(r);
+      if (!grads || !y_host.requires_grad()) continue;
+      if (!y_dev.requires_grad()) {
+        errors.push_back(tag + ": the cuda output does not require grad");
+        continue;
+      }
+      Generator gen(seed_of(c) + 3);
+      const Tensor w = uniform(y_host.shape(), -1.0, 1.0, DType::f64, gen);
+      backward(y_host, w);
+      backward(y_dev, to_device(w, Device::cuda));
+      for (size_t k = 0; k < host.size(); ++k) {
+        if (!host[k].requires_grad()) continue;
+        const Tensor gh = host[k].grad(), gd = dev[k].grad();
+        if (!gd.defined() || gd.device() != Device::cuda) {
+          errors.push_back(tag + ": input " + std::to_string(k) + " got no cuda gradient");
+          continue;
+        }
+        r = close_report(gd, gh, kGradRtol, kGradAtol, tag + " gradient of input " + std::to_string(k) + " (cuda vs cpu)");
+        if (!r.empty()) errors.push_back(r);
+      }
+      cuda::synchronize();  // an asynchronous kernel fault surfaces here, named, instead of in a later case
+    } catch (const std::exception& e) {
+      errors.push_back(tag + ": " + e.what());
+    }
+  }
+  return errors;
+}
+
 bool check_cuda_parity(const OpCase& c) {
-  MESSAGE("skipped " << c.name << " CUDA parity: this build has no CUDA backend");
-  return false;
+  if (!cuda::available()) {
+    MESSAGE("skipped CUDA parity: no CUDA device on this machine, or a build without CUDA");
+    return false;
+  }
+  for (const std::string& e : cuda_parity_errors(c)) FAIL_CHECK(e);
+  return true;
 }
 
 }  // namespace vigt::test

@@ -3,15 +3,17 @@
 //
 //   VIGT_OP_TEST("add", add_cases)  // add_cases() returns std::vector<OpCase>
 //
-// registers the CTest tests op/add/forward, op/add/gradcheck and op/add/noncontiguous:
+// registers the CTest tests op/add/forward, op/add/gradcheck, op/add/noncontiguous and op/add/cuda:
 //  - forward: the op in f32 against a naive f64 reference on the same (f32-representable) inputs,
 //    within the case's argued tolerance;
 //  - gradcheck: in f64, the backward pass against central differences (eps 1e-6, rtol 1e-3,
 //    atol 1e-5, PyTorch's defaults) of L = sum(out * w) for a random w;
 //  - noncontiguous: every input handed over as a strided, transposed view of a larger buffer
 //    instead: outputs and gradients must agree with the contiguous run;
-//  - cuda (check_cuda_parity): the same case on the GPU against the CPU, filled in by the CUDA
-//    backend; without a GPU it reports that it skipped.
+//  - cuda (check_cuda_parity, CTest op/<id>/cuda): the same case with every input moved to the GPU,
+//    against the CPU run on the same inputs: the f32 and f64 forwards, and the f64 gradients of
+//    L = sum(out * w). An op without a CUDA kernel fails here, naming itself (ops never fall back
+//    to the CPU silently). Without a GPU, or in a build without CUDA, it says it skipped and passes.
 #include <doctest/doctest.h>
 
 #include <functional>
@@ -56,9 +58,14 @@ std::vector<Tensor> make_inputs(const OpCase& c, DType dtype, bool with_grad);
 void check_forward(const OpCase& c);
 void check_gradcheck(const OpCase& c);
 void check_noncontiguous(const OpCase& c);
-// Runs the case on CUDA and compares with the CPU; returns false (after a doctest MESSAGE) when
-// this build or machine has no GPU.
+// Runs the case on CUDA and compares with the CPU (doctest CHECKs); returns false (after a doctest
+// MESSAGE) when this build or machine has no GPU.
 bool check_cuda_parity(const OpCase& c);
+// The comparison itself: one line per disagreement or failure (an exception from the op, such as
+// "no CUDA kernel", is one line), empty when the case agrees. Needs a GPU (cuda::available()).
+std::vector<std::string> cuda_parity_errors(const OpCase& c);
+// "" when every element is within atol + rtol * |expected|, else a report of the worst element.
+std::string close_report(const Tensor& actual, const Tensor& expected, double rtol, double atol, const std::string& what);
 
 // Element-by-element closeness with a readable report of the worst element.
 void check_close(const Tensor& actual, const Tensor& expected, double rtol, double atol, const std::string& what);
@@ -75,4 +82,7 @@ void check_close(const Tensor& actual, const Tensor& expected, double rtol, doub
   }                                                                                                 \
   TEST_CASE("op/" id "/noncontiguous") {                                                            \
     for (const auto& c : (__VA_ARGS__)()) { CAPTURE(c.name); if (c.noncontiguous) ::vigt::test::check_noncontiguous(c); } \
+  }                                                                                                 \
+  TEST_CASE("op/" id "/cuda") {                                                                     \
+    for (const auto& c : (__VA_ARGS__)()) { CAPTURE(c.name); if (!::vigt::test::check_cuda_parity(c)) break; } \
   }

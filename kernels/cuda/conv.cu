@@ -1,0 +1,203 @@
+// Convolutions as im2col / col2im + GEMM; see conv.h. Derivation: docs/derivations/conv2d.md.
+//
+// Geometry of one "image side" (H, W) and one "column side" (Ho, Wo):
+//   col[n][(c, ky, kx)][(oy, ox)] = img[n][c][oy * sh - ph + ky][ox * sw - pw + kx]  (0 outside)
+// im2col fills col from img; col2im is its adjoint, img[n][c][y][x] = sum over taps (ky, kx) with
+// oy = (y + ph - ky) / sh, ox = (x + pw - kx) / sw exact and in range of col[...][(c, ky, kx)][(oy, ox)].
+#include <algorithm>
+
+#include "kernels/cuda/conv.h"
+#include "kernels/cuda/copy.h"
+#include "kernels/cuda/elementwise.h"
+#include "kernels/cuda/launch.cuh"
+#include "kernels/cuda/linalg.h"
+#include "kernels/cuda/reduce.h"
+#include "tensor/view.h"
+
+namespace vigt::cuda {
+
+namespace {
+
+struct ColGeometry {
+  int64_t c, h, w, ho, wo, kh, kw, sh, sw, ph, pw;
+};
+
+// img [count, C, H, W] (strides is0..is3), col [count, C*kh*kw, Ho*Wo] contiguous.
+template <typename T>
+__global__ void im2col_kernel(ColGeometry g, int64_t count, const T* img, int64_t is0, int64_t is1, int64_t is2, int64_t is3, T* col) {
+  const int64_t p = g.ho * g.wo, k = g.c * g.kh * g.kw, total = count * k * p;
+  for (int64_t i = int64_t(blockIdx.x) * blockDim.x + threadIdx.x; i < total; i += int64_t(gridDim.x) * blockDim.x) {
+    const int64_t pos = i % p, row = (i / p) % k, n = i / (p * k);
+    const int64_t kx = row % g.kw, ky = (row / g.kw) % g.kh, c = row / (g.kw * g.kh);
+    const int64_t oy = pos / g.wo, ox = pos % g.wo;
+    const int64_t y = oy * g.sh - g.ph + ky, x = ox * g.sw - g.pw + kx;
+    col[i] = (y >= 0 && y < g.h && x >= 0 && x < g.w) ? img[n * is0 + c * is1 + y * is2 + x * is3] : T(0);
+  }
+}
+
+// img [count, C, H, W] contiguous (written) from col [count, C*kh*kw, Ho*Wo] contiguous.
+template <typename T>
+__global__ void col2im_kernel(ColGeometry g, int64_t count, const T* col, T* img) {
+  const int64_t p = g.ho * g.wo, k = g.c * g.kh * g.kw, plane = g.h * g.w, total = count * g.c * plane;
+  for (int64_t i = int64_t(blockIdx.x) * blockDim.x + threadIdx.x; i < total; i += int64_t(gridDim.x) * blockDim.x) {
+    const int64_t x = i % g.w, y = (i / g.w) % g.h, c = (i / plane) % g.c, n = i / (plane * g.c);
+    T acc = T(0);
+    for (int64_t ky = 0; ky < g.kh; ++ky) {
+      const int64_t ty = y + g.ph - ky;
+      if (ty < 0 || ty % g.sh != 0 || ty / g.sh >= g.ho) continue;
+      for (int64_t kx = 0; kx < g.kw; ++kx) {
+        const int64_t tx = x + g.pw - kx;
+        if (tx < 0 || tx % g.sw != 0 || tx / g.sw >= g.wo) continue;
+        acc += col[(n * k + (c * g.kh + ky) * g.kw + kx) * p + (ty / g.sh) * g.wo + tx / g.sw];
+      }
+    }
+    img[i] = acc;
+  }
+}
+
+ColGeometry col_geometry(int64_t c, int64_t h, int64_t w, int64_t ho, int64_t wo, const Conv2dGeometry& g) {
+  return {c, h, w, ho, wo, g.kh, g.kw, g.sh, g.sw, g.ph, g.pw};
+}
+
+// Images per group: the column buffer of one group stays under 256 MiB (at least one image).
+int64_t group_size(int64_t n, int64_t col_elems_per_image, size_t elem) {
+  const int64_t budget = int64_t(256) << 20;
+  return std::max<int64_t>(1, std::min<int64_t>(n, budget / std::max<int64_t>(1, col_elems_per_image * int64_t(elem))));
+}
+
+void im2col(const ColGeometry& g, const Tensor& img, const Tensor& col) {
+  const int64_t count = img.size(0);
+  VIGT_CUDA_DISPATCH_FLOATING(img.dtype(), "im2col", [&] {
+    im2col_kernel<scalar_t><<<detail::grid_for(col.numel()), detail::kThreads>>>(g, count, img.data<scalar_t>(), img.stride(0), img.stride(1), img.stride(2),
+                                                                                 img.stride(3), col.data<scalar_t>());
+    detail::check_launch("im2col");
+  });
+}
+
+void col2im(const ColGeometry& g, const Tensor& col, const Tensor& img) {
+  VIGT_CUDA_DISPATCH_FLOATING(img.dtype(), "col2im", [&] {
+    col2im_kernel<scalar_t><<<detail::grid_for(img.numel()), detail::kThreads>>>(g, img.size(0), col.data<scalar_t>(), img.data<scalar_t>());
+    detail::check_launch("col2im");
+  });
+}
+
+// [O, K] view of a weight tensor whose leading dim is O (conv2d's w [O, C, kh, kw]) or, transposed,
+// [C*?...]: every weight here is handed over as a plain 2-D matrix view.
+Tensor as_matrix(const Tensor& t, int64_t rows) {
+  const Tensor c = t.is_contiguous() ? t : contiguous_copy(t);
+  return view::reshape_view(c, {rows, c.numel() / std::max<int64_t>(rows, 1)});
+}
+
+// out [N, O, P] = bias broadcast (or nothing) - the GEMMs then add into it with beta = 1.
+double init_with_bias(const Tensor& out3, const Tensor& bias) {
+  if (!bias.defined()) return 0.0;
+  copy_into(out3, view::expand(view::reshape_view(bias.is_contiguous() ? bias : contiguous_copy(bias), {1, bias.numel(), 1}), out3.shape()));
+  return 1.0;
+}
+
+void sum_bias_grad(const Tensor& grad_out, const Tensor& grad_bias) {
+  // [N, O, Ho, Wo] -> [1, O, 1, 1], the reduce kernel's keepdim layout.
+  cuda::reduce(ReduceOp::sum, grad_out, {0, 2, 3}, view::reshape_view(grad_bias, {1, grad_bias.numel(), 1, 1}));
+}
+
+void check(const char* op, std::initializer_list<const Tensor*> ts) {
+  detail::require_cuda(op, ts);
+  const Tensor& first = **ts.begin();
+  for (const Tensor* t : ts) {
+    if (t->defined() && t->dtype() != first.dtype()) throw std::invalid_argument(std::string("kernels/cuda/conv.cu: ") + op + ": dtypes differ");
+  }
+  if (first.dim() != 4) throw std::invalid_argument(std::string("kernels/cuda/conv.cu: ") + op + ": x must be [N, C, H, W], got " + shape_str(first.shape()));
+}
+
+}  // namespace
+
+void conv2d_forward(const Tensor& x, const Tensor& w, const Tensor& bias, const Conv2dGeometry& g, const Tensor& out) {
+  check("conv2d", {&x, &w, &bias, &out});
+  const int64_t n = x.size(0), c = x.size(1), o = w.size(0), ho = out.size(2), wo = out.size(3), p = ho * wo, k = c * g.kh * g.kw;
+  if (out.numel() == 0) return;
+  const Tensor out3 = view::reshape_view(out, {n, o, p});
+  const double beta = init_with_bias(out3, bias);
+  const Tensor wm = as_matrix(w, o);  // [O, K]
+  const ColGeometry cg = col_geometry(c, x.size(2), x.size(3), ho, wo, g);
+  const int64_t group = group_size(n, k * p, x.element_size());
+  for (int64_t n0 = 0; n0 < n; n0 += group) {
+    const int64_t cnt = std::min(group, n - n0);
+    Tensor col = empty({cnt, k, p}, x.dtype(), Device::cuda);
+    im2col(cg, view::narrow(x, 0, n0, cnt), col);
+    bmm(view::expand(wm, {cnt, o, k}), col, view::narrow(out3, 0, n0, cnt), beta);
+  }
+}
+
+void conv2d_backward(const Tensor& grad_out, const Tensor& x, const Tensor& w, const Conv2dGeometry& g, const Tensor& grad_x,
+                     const Tensor& grad_w, const Tensor& grad_bias) {
+  check("conv2d_backward", {&x, &grad_out, &w, &grad_x, &grad_w, &grad_bias});
+  const int64_t n = x.size(0), c = x.size(1), o = w.size(0), ho = grad_out.size(2), wo = grad_out.size(3), p = ho * wo, k = c * g.kh * g.kw;
+  if (grad_bias.defined()) sum_bias_grad(grad_out, grad_bias);
+  const Tensor g3 = view::reshape_view(grad_out.is_contiguous() ? grad_out : contiguous_copy(grad_out), {n, o, p});
+  const Tensor wm = as_matrix(w, o);
+  const ColGeometry cg = col_geometry(c, x.size(2), x.size(3), ho, wo, g);
+  const int64_t group = group_size(n, k * p, x.element_size());
+  if (grad_w.defined()) cuda::fill(grad_w, 0.0);
+  const Tensor gwm = grad_w.defined() ? view::reshape_view(grad_w, {o, k}) : Tensor();
+  for (int64_t n0 = 0; n0 < n; n0 += group) {
+    const int64_t cnt = std::min(group, n - n0);
+    Tensor col = empty({cnt, k, p}, x.dtype(), Device::cuda);
+    if (grad_w.defined()) {
+      im2col(cg, view::narrow(x, 0, n0, cnt), col);
+      for (int64_t i = 0; i < cnt; ++i)  // images in order: grad_w += G[n] col[n]^T
+        bmm(view::select(g3, 0, n0 + i), view::transpose(view::select(col, 0, i), 0, 1), gwm, 1.0);
+    }
+    if (grad_x.defined()) {
+      bmm(view::expand(view::transpose(wm, 0, 1), {cnt, k, o}), view::narrow(g3, 0, n0, cnt), col, 0.0);  // col = W^T G
+      col2im(cg, col, view::narrow(grad_x, 0, n0, cnt));
+    }
+  }
+}
+
+void conv_transpose2d_forward(const Tensor& x, const Tensor& w, const Tensor& bias, const Conv2dGeometry& g, const Tensor& out) {
+  check("conv_transpose2d", {&x, &w, &bias, &out});
+  // w [C, O, kh, kw] as [C, O*kh*kw]; col [N, O*kh*kw, H*W] = W^T x[n], then col2im into out.
+  const int64_t n = x.size(0), c = x.size(1), o = w.size(1), h = x.size(2), wd = x.size(3), k = o * g.kh * g.kw, p = h * wd;
+  if (out.numel() == 0) return;
+  const Tensor wm = as_matrix(w, c);  // [C, K]
+  const ColGeometry cg = col_geometry(o, out.size(2), out.size(3), h, wd, g);
+  const Tensor x3 = view::reshape_view(x.is_contiguous() ? x : contiguous_copy(x), {n, c, p});
+  const int64_t group = group_size(n, k * p, x.element_size());
+  for (int64_t n0 = 0; n0 < n; n0 += group) {
+    const int64_t cnt = std::min(group, n - n0);
+    Tensor col = empty({cnt, k, p}, x.dtype(), Device::cuda);
+    bmm(view::expand(view::transpose(wm, 0, 1), {cnt, k, c}), view::narrow(x3, 0, n0, cnt), col, 0.0);
+    col2im(cg, col, view::narrow(out, 0, n0, cnt));
+  }
+  if (bias.defined()) {
+    const Tensor out3 = view::reshape_view(out, {n, o, out.size(2) * out.size(3)});
+    const Tensor b = view::expand(view::reshape_view(bias.is_contiguous() ? bias : contiguous_copy(bias), {1, o, 1}), out3.shape());
+    cuda::binary(cpu::BinaryOp::add, out3, b, out3);
+  }
+}
+
+void conv_transpose2d_backward(const Tensor& grad_out, const Tensor& x, const Tensor& w, const Conv2dGeometry& g, const Tensor& grad_x,
+                               const Tensor& grad_w, const Tensor& grad_bias) {
+  check("conv_transpose2d_backward", {&x, &grad_out, &w, &grad_x, &grad_w, &grad_bias});
+  const int64_t n = x.size(0), c = x.size(1), o = w.size(1), h = x.size(2), wd = x.size(3), k = o * g.kh * g.kw, p = h * wd;
+  if (grad_bias.defined()) sum_bias_grad(grad_out, grad_bias);
+  const Tensor wm = as_matrix(w, c);  // [C, K]
+  // The adjoint of col2im is im2col of grad_out, over the conv geometry (out plane -> x plane).
+  const ColGeometry cg = col_geometry(o, grad_out.size(2), grad_out.size(3), h, wd, g);
+  const Tensor x3 = view::reshape_view(x.is_contiguous() ? x : contiguous_copy(x), {n, c, p});
+  const int64_t group = group_size(n, k * p, x.element_size());
+  if (grad_w.defined()) cuda::fill(grad_w, 0.0);
+  const Tensor gwm = grad_w.defined() ? view::reshape_view(grad_w, {c, k}) : Tensor();
+  for (int64_t n0 = 0; n0 < n; n0 += group) {
+    const int64_t cnt = std::min(group, n - n0);
+    Tensor col = empty({cnt, k, p}, x.dtype(), Device::cuda);
+    im2col(cg, view::narrow(grad_out, 0, n0, cnt), col);  // col [cnt, O*kh*kw, H*W]
+    if (grad_x.defined())
+      bmm(view::expand(wm, {cnt, c, k}), col, view::reshape_view(view::narrow(grad_x, 0, n0, cnt), {cnt, c, p}), 0.0);  // gx[n] = W col[n]
+    if (grad_w.defined())
+      for (int64_t i = 0; i < cnt; ++i)  // grad_w += x[n] col[n]^T, images in order
+        bmm(view::select(x3, 0, n0 + i), view::transpose(view::select(col, 0, i), 0, 1), gwm, 1.0);
+  }
+}
+
+}  // namespace vigt::cuda

@@ -1,0 +1,142 @@
+// bmm for strided views: see linalg.h. The f32 path maps each view onto the GEMM's row-major
+// operand (element (i, j) at i * ld + j, or j * ld + i for a matrix stored transposed), exactly as
+// autograd/ops/linalg.cpp does for the CPU GEMM, so transposed views (k^T, w^T) cost no copy.
+#include "kernels/cuda/gemm.h"
+#include "kernels/cuda/launch.cuh"
+#include "kernels/cuda/linalg.h"
+
+namespace vigt::cuda {
+
+namespace {
+
+constexpr int kTile = 16;
+
+struct MatLayout {
+  bool ok = false;
+  bool trans = false;
+  int64_t ld = 0;
+};
+
+MatLayout layout_of(int64_t r, int64_t c, int64_t rs, int64_t cs) {
+  if (cs == 1 || c == 1) {
+    const int64_t ld = r == 1 ? std::max<int64_t>(c, 1) : rs;
+    if (ld >= std::max<int64_t>(c, 1)) return {true, false, ld};
+  }
+  if (rs == 1 || r == 1) {
+    const int64_t ld = c == 1 ? std::max<int64_t>(r, 1) : cs;
+    if (ld >= std::max<int64_t>(r, 1)) return {true, true, ld};
+  }
+  return {};
+}
+
+MatLayout layout_of(const Tensor& t) {
+  const int64_t n = t.dim();
+  return layout_of(t.shape()[n - 2], t.shape()[n - 1], t.strides()[n - 2], t.strides()[n - 1]);
+}
+
+// C tile (blockIdx.y, blockIdx.x) of batch entry z: 16 x 16 outputs, one per thread; A and B tiles
+// staged in shared memory, each element read through its own strides (any layout). K is summed in
+// index order, one FMA per step.
+template <typename T>
+__global__ void strided_gemm_kernel(detail::StridedIndexer<3> batch, int64_t nbatch, int64_t m, int64_t n, int64_t k, const T* a, int64_t ars,
+                                    int64_t acs, const T* b, int64_t brs, int64_t bcs, T* c, int64_t ldc, T beta) {
+  __shared__ T as[kTile][kTile + 1];
+  __shared__ T bs[kTile][kTile + 1];
+  const int64_t i = int64_t(blockIdx.y) * kTile + threadIdx.y, j = int64_t(blockIdx.x) * kTile + threadIdx.x;
+  for (int64_t z = blockIdx.z; z < nbatch; z += gridDim.z) {
+    int64_t off[3];
+    batch.offsets(z, off);
+    const T* ap = a + off[0];
+    const T* bp = b + off[1];
+    T* cp = c + off[2];
+    T acc = 0;
+    for (int64_t k0 = 0; k0 < k; k0 += kTile) {
+      const int64_t ka = k0 + threadIdx.x, kb = k0 + threadIdx.y;
+      as[threadIdx.y][threadIdx.x] = (i < m && ka < k) ? ap[i * ars + ka * acs] : T(0);
+      bs[threadIdx.y][threadIdx.x] = (kb < k && j < n) ? bp[kb * brs + j * bcs] : T(0);
+      __syncthreads();
+      const int64_t steps = k - k0 < kTile ? k - k0 : int64_t(kTile);
+      for (int64_t q = 0; q < steps; ++q) acc = fma(as[threadIdx.y][q], bs[q][threadIdx.x], acc);
+      __syncthreads();
+    }
+    if (i < m && j < n) cp[i * ldc + j] = beta != T(0) ? acc + beta * cp[i * ldc + j] : acc;
+  }
+}
+
+template <typename T>
+void strided_gemm(const Tensor& a, const Tensor& b, const Tensor& c, double beta, const Shape& batch_shape) {
+  const int64_t nd = a.dim();
+  const int64_t m = a.shape()[nd - 2], k = a.shape()[nd - 1], n = b.shape()[nd - 1];
+  const Shape sa(a.strides().begin(), a.strides().end() - 2), sb(b.strides().begin(), b.strides().end() - 2), sc(c.strides().begin(), c.strides().end() - 2);
+  const auto ix = detail::make_indexer<3>(batch_shape, {&sa, &sb, &sc}, "matmul");
+  const int64_t nbatch = shape_numel(batch_shape);
+  const dim3 grid(unsigned((n + kTile - 1) / kTile), unsigned((m + kTile - 1) / kTile), unsigned(std::min<int64_t>(nbatch, 65535)));
+  if (grid.y > 65535) throw std::invalid_argument("kernels/cuda/linalg.cu: matmul with m = " + std::to_string(m) + " rows is too tall for the f64 kernel's grid");
+  strided_gemm_kernel<T><<<grid, dim3(kTile, kTile)>>>(ix, nbatch, m, n, k, a.data<T>(), a.strides()[nd - 2], a.strides()[nd - 1], b.data<T>(),
+                                                       b.strides()[nd - 2], b.strides()[nd - 1], c.data<T>(), n, T(beta));
+  detail::check_launch("strided_gemm_kernel");
+}
+
+// f32 through the GEMM: batch dims merged where the strides allow, the innermost merged run one
+// batched call (the CPU's bmm_typed plan).
+void gemm_f32(Tensor a, Tensor b, const Tensor& c, double beta, const Shape& batch) {
+  const int64_t nd = a.dim();
+  const int64_t m = a.shape()[nd - 2], k = a.shape()[nd - 1], n = b.shape()[nd - 1];
+  MatLayout la = layout_of(a), lb = layout_of(b);
+  if (!la.ok) { a = contiguous_copy(a); la = layout_of(a); }
+  if (!lb.ok) { b = contiguous_copy(b); lb = layout_of(b); }
+  const Shape sa(a.strides().begin(), a.strides().end() - 2), sb(b.strides().begin(), b.strides().end() - 2), sc(c.strides().begin(), c.strides().end() - 2);
+  const auto ix = detail::make_indexer<3>(batch, {&sa, &sb, &sc}, "matmul");
+  const int pd = ix.nd;
+  const int64_t inner = ix.shape[pd - 1];
+  const int64_t outer = std::max<int64_t>(shape_numel(batch), 1) / std::max<int64_t>(inner, 1);
+  GemmParams p;
+  p.m = m;
+  p.n = n;
+  p.k = k;
+  p.lda = la.ld;
+  p.trans_a = la.trans;
+  p.ldb = lb.ld;
+  p.trans_b = lb.trans;
+  p.ldc = std::max<int64_t>(n, 1);
+  p.beta = float(beta);
+  p.allow_tf32 = false;  // exact f32: CPU parity (gemm.h)
+  p.batch = inner;
+  p.stride_a = ix.strides[0][pd - 1];
+  p.stride_b = ix.strides[1][pd - 1];
+  p.stride_c = ix.strides[2][pd - 1];
+  const float* ap = a.data<float>();
+  const float* bp = b.data<float>();
+  float* cp = c.data<float>();
+  int64_t idx[detail::kMaxDims] = {};
+  for (int64_t o = 0; o < outer; ++o) {
+    int64_t off[3] = {0, 0, 0};
+    for (int d = 0; d < pd - 1; ++d)
+      for (int q = 0; q < 3; ++q) off[q] += idx[d] * ix.strides[q][d];
+    p.a = ap + off[0];
+    p.b = bp + off[1];
+    p.c = cp + off[2];
+    gemm(p, GemmVariant::best);
+    for (int d = pd - 2; d >= 0; --d) {
+      if (++idx[d] < ix.shape[d]) break;
+      idx[d] = 0;
+    }
+  }
+}
+
+}  // namespace
+
+void bmm(const Tensor& a, const Tensor& b, const Tensor& c, double beta) {
+  detail::require_cuda("matmul", {&a, &b, &c});
+  if (a.dim() < 2 || b.dim() != a.dim() || c.dim() != a.dim())
+    throw std::invalid_argument("kernels/cuda/linalg.cu: bmm needs [batch..., m, k] x [batch..., k, n] of one rank, got " + shape_str(a.shape()) + " x " +
+                                shape_str(b.shape()));
+  if (!c.is_contiguous()) throw std::invalid_argument("kernels/cuda/linalg.cu: bmm output must be contiguous");
+  if (c.numel() == 0) return;
+  const Shape batch(a.shape().begin(), a.shape().end() - 2);
+  if (a.dtype() == DType::f32) return gemm_f32(a, b, c, beta, batch);
+  if (a.dtype() == DType::f64) return strided_gemm<double>(a, b, c, beta, batch);
+  throw std::invalid_argument(std::string("kernels/cuda/linalg.cu: matmul: expected f32 or f64, got ") + dtype_name(a.dtype()));
+}
+
+}  // namespace vigt::cuda

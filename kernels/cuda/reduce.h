@@ -1,0 +1,23 @@
+#pragma once
+// Reductions over a set of dims on the GPU, mirroring kernels/cpu/reduce.h (f32/f64).
+#include <vector>
+
+#include "kernels/cpu/reduce.h"
+#include "tensor/tensor.h"
+
+namespace vigt::cuda {
+
+using cpu::ReduceOp;
+
+// out (keepdim layout: x's shape with every reduced dim set to 1, any strides) = op over `dims`
+// of x (any strides). Sums accumulate in double, as on the CPU; max/min give NaN when the
+// reduced set holds a NaN. Deterministic: each output is reduced by one thread (serially, in
+// index order) or one block (a fixed split and a fixed tree), chosen from the shapes alone, so the
+// same inputs give the same bits on every run. No atomics.
+void reduce(ReduceOp op, const Tensor& x, const std::vector<int64_t>& dims, const Tensor& out);
+
+// sum of x^2 over every element of the cuda tensor x, accumulated in double in a fixed order
+// (gradient norms). Synchronises: the result comes back to the host.
+double sum_of_squares(const Tensor& x);
+
+}  // namespace vigt::cuda

@@ -1,0 +1,142 @@
+// Device tensors through the tensor layer and autograd: strided copies, casts, fills and
+// contiguous() on the GPU agree with the CPU bit for bit; gradients accumulate on the device; the
+// fused multi-tensor AdamW matches the CPU update exactly; sum_of_squares is deterministic.
+// Without a GPU every case says it skipped.
+#include <doctest/doctest.h>
+
+#include <cmath>
+
+#include "autograd/ops/ops.h"
+#include "kernels/cpu/adamw.h"
+#include "kernels/cpu/reduce.h"
+#include "kernels/cuda/adamw.h"
+#include "kernels/cuda/reduce.h"
+#include "kernels/cuda/runtime.h"
+#include "tensor/random.h"
+#include "tensor/view.h"
+
+using namespace vigt;
+
+namespace {
+
+bool have_gpu() {
+  if (!cuda::available()) {
+    MESSAGE("skipped: no CUDA device on this machine, or a build without CUDA");
+    return false;
+  }
+  cuda::init();
+  return true;
+}
+
+Tensor on_gpu(const Tensor& t) { return to_device(t, Device::cuda); }
+
+}  // namespace
+
+TEST_CASE("cuda/strided copies, casts and fills match the CPU bit for bit") {
+  if (!have_gpu()) return;
+  Generator gen(7);
+  const Tensor host = normal({6, 5, 4}, 0, 3, DType::f32, gen);
+  const Tensor dev = on_gpu(host);
+  // A transposed, sliced, expanded view, made contiguous on each device.
+  auto views = [](const Tensor& t) {
+    return std::vector<Tensor>{view::permute(t, {2, 0, 1}), view::slice(t, 1, 1, 5, 2), view::expand(view::slice(t, 0, 2, 3), {3, 5, 4}),
+                               view::select(t, 2, 3)};
+  };
+  const auto hv = views(host), dv = views(dev);
+  for (size_t i = 0; i < hv.size(); ++i) {
+    CAPTURE(i);
+    const Tensor hc = contiguous_copy(hv[i]), dc = contiguous_copy(dv[i]);
+    CHECK(dc.device() == Device::cuda);
+    CHECK(dc.is_contiguous());
+    CHECK(to_vector(dc) == to_vector(hc));
+    // Device -> host of a strided view, and host -> device into a strided destination.
+    CHECK(to_vector(to_device(dv[i], Device::cpu)) == to_vector(hv[i]));
+    for (DType t : {DType::f64, DType::i32, DType::i64, DType::u8, DType::bf16, DType::f16}) {
+      CAPTURE(dtype_name(t));
+      CHECK(to_vector(cast(dv[i], t)) == to_vector(cast(hv[i], t)));
+    }
+  }
+  // i64 values beyond 2^53 survive a same-dtype device copy (raw words, not through double).
+  Tensor big = from_vector({0, 1, 2}, {3}, DType::i64);
+  big.data<int64_t>()[1] = (int64_t(1) << 62) + 1;
+  const Tensor big_dev = on_gpu(big);
+  CHECK(to_device(contiguous_copy(view::expand(view::slice(big_dev, 0, 1, 2), {4})), Device::cpu).data<int64_t>()[3] == (int64_t(1) << 62) + 1);
+  // Fill of a strided view writes exactly the view's elements.
+  Tensor h = zeros({4, 6}), d = zeros({4, 6}, DType::f32, Device::cuda);
+  fill(view::slice(h, 1, 0, 6, 2), 2.5);
+  fill(view::slice(d, 1, 0, 6, 2), 2.5);
+  CHECK(to_vector(d) == to_vector(h));
+  fill(d, -1.0 / 3.0);
+  fill(h, -1.0 / 3.0);
+  CHECK(to_vector(d) == to_vector(h));
+}
+
+TEST_CASE("cuda/autograd accumulates gradients on the device") {
+  if (!have_gpu()) return;
+  Generator gen(11);
+  const Tensor w_host = normal({8, 5}, 0, 0.5, DType::f64, gen).set_requires_grad();
+  const Tensor x_host = normal({16, 5}, 0, 1, DType::f64, gen);
+  const Tensor w_dev = on_gpu(w_host.detach()).set_requires_grad();
+  const Tensor x_dev = on_gpu(x_host);
+  for (int rep = 0; rep < 2; ++rep) {  // the second backward adds into the existing .grad
+    backward(mean(square(tanh(linear(x_host, w_host)))));
+    backward(mean(square(tanh(linear(x_dev, w_dev)))));
+  }
+  REQUIRE(w_dev.grad().defined());
+  CHECK(w_dev.grad().device() == Device::cuda);
+  const auto a = to_vector(w_dev.grad()), b = to_vector(w_host.grad());
+  double worst = 0, scale = 0;
+  for (size_t i = 0; i < a.size(); ++i) {
+    worst = std::max(worst, std::abs(a[i] - b[i]));
+    scale = std::max(scale, std::abs(b[i]));
+  }
+  // f64 through another summation order: ~1e-16 relative per term, far under this bound.
+  CHECK(worst <= 1e-12 * std::max(scale, 1.0));
+  CHECK(scale > 0);
+}
+
+TEST_CASE("cuda/fused multi-tensor AdamW is the CPU update bit for bit") {
+  if (!have_gpu()) return;
+  Generator gen(3);
+  std::vector<Tensor> p, g, m, v;
+  std::vector<Tensor> pd, gd, md, vd;
+  std::vector<cuda::AdamWTensors> entries;
+  const std::vector<Shape> shapes = {{3, 7}, {5000}, {1}, {2, 3, 700}};  // chunk boundaries and a tiny one
+  for (size_t i = 0; i < shapes.size(); ++i) {
+    p.push_back(normal(shapes[i], 0, 1, DType::f32, gen));
+    g.push_back(normal(shapes[i], 0, 1, DType::f32, gen));
+    m.push_back(normal(shapes[i], 0, 0.1, DType::f32, gen));
+    v.push_back(uniform(shapes[i], 0, 0.1, DType::f32, gen));
+    pd.push_back(on_gpu(p[i]));
+    gd.push_back(on_gpu(g[i]));
+    md.push_back(on_gpu(m[i]));
+    vd.push_back(on_gpu(v[i]));
+    entries.push_back({pd[i], gd[i], md[i], vd[i], i % 2 ? 0.0 : 0.05});
+  }
+  for (int64_t step = 1; step <= 3; ++step) {
+    const cpu::AdamWStep s{1e-3, 0.9, 0.999, 1e-8, 0.0, step};
+    for (size_t i = 0; i < shapes.size(); ++i) {
+      cpu::AdamWStep si = s;
+      si.weight_decay = i % 2 ? 0.0 : 0.05;
+      cpu::adamw_update(si, p[i], g[i], m[i], v[i]);
+    }
+    cuda::adamw_update_multi(s, entries);
+  }
+  for (size_t i = 0; i < shapes.size(); ++i) {
+    CAPTURE(i);
+    CHECK(to_vector(pd[i]) == to_vector(p[i]));
+    CHECK(to_vector(md[i]) == to_vector(m[i]));
+    CHECK(to_vector(vd[i]) == to_vector(v[i]));
+  }
+}
+
+TEST_CASE("cuda/sum_of_squares matches the CPU and repeats bit for bit") {
+  if (!have_gpu()) return;
+  Generator gen(5);
+  const Tensor x = normal({1000, 77}, 0, 2, DType::f32, gen);
+  const Tensor xd = on_gpu(x);
+  const double a = cuda::sum_of_squares(xd), b = cuda::sum_of_squares(xd), ref = cpu::sum_of_squares(x);
+  CHECK(a == b);
+  CHECK(std::abs(a - ref) <= 1e-12 * ref);  // both accumulate f32 squares (exact in double) in double
+  CHECK(cuda::sum_of_squares(view::transpose(xd, 0, 1)) == doctest::Approx(ref).epsilon(1e-12));
+}
