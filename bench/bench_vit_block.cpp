@@ -1,5 +1,5 @@
 // One training step of a pre-LN ViT block, as the image encoder runs it (vigt/image_encoder.cpp):
-//   h = x + ls1 * proj(attention(qkv(norm1(x)) as packed q/k/v views))
+//   h = x + ls1 * proj(attention_qkv(qkv(norm1(x))))   (packed q/k/v read in place, heads written side by side)
 //   y = h + ls2 * fc2(gelu(fc1(norm2(h))))            (exact GELU, LayerScale, MLP 4x)
 // at 6 sequences x 216 tokens, dim 384, 6 heads (d 64), forward + backward (x requires grad, as inside
 // a stack of blocks) + an AdamW step over the block's parameters.
@@ -37,10 +37,9 @@ class VitBlock : public nn::Module {
     ls2 = register_module("ls2", std::make_shared<nn::LayerScale>(kDim, 1e-5));
   }
   Tensor forward(const Tensor& x) const {  // x [B, N, E]
-    const int64_t B = x.size(0), N = x.size(1), D = kDim / kHeads;
-    Tensor t = permute(reshape(qkv->forward(norm1->forward(x)), {B, N, 3, kHeads, D}), {2, 0, 3, 1, 4});  // [3, B, H, N, D] view
-    Tensor o = attention(select(t, 0, 0), select(t, 0, 1), select(t, 0, 2), Tensor(), 1.0 / std::sqrt(double(D)));
-    o = reshape(permute(o, {0, 2, 1, 3}), {B, N, kDim});
+    const int64_t D = kDim / kHeads;
+    // [B, N, 3E] -> [B, N, E] without the [3, B, H, N, D] select/permute copies (bitwise the same values).
+    Tensor o = attention_qkv(qkv->forward(norm1->forward(x)), kHeads, Tensor(), 1.0 / std::sqrt(double(D)));
     Tensor h = x + ls1->forward(proj->forward(o));
     return h + ls2->forward(mlp->forward(norm2->forward(h)));
   }

@@ -9,6 +9,7 @@
 #include "autograd/profile.h"
 #include "autograd/saved_tensor.h"
 #include "kernels/cpu/flash_attention.h"
+#include "tensor/view.h"
 
 namespace vigt {
 
@@ -94,7 +95,65 @@ struct AttentionFusedBackward final : Node {
   }
 };
 
+// [B, H, N, D] view of block `which` (0 = q, 1 = k, 2 = v) of a packed [B, N, 3 H D] tensor (or, with
+// which = 0 and blocks = 1, of a [B, N, H D] one): head h at columns which*H*D + h*D, unit stride in D.
+Tensor head_view(const Tensor& t, int64_t heads, int64_t which, int64_t blocks) {
+  const int64_t B = t.size(0), N = t.size(1), D = t.size(2) / (blocks * heads);
+  return view::as_strided(t, {B, heads, N, D}, {t.stride(0), D * t.stride(2), t.stride(1), t.stride(2)},
+                          t.offset() + which * heads * D * t.stride(2));
+}
+
+struct AttentionQkvBackward final : Node {
+  SavedTensor qkv, mask, out, lse;
+  int64_t heads;
+  double scale;
+  AttentionQkvBackward(const Tensor& qkv, const Tensor& mask, const Tensor& out, const Tensor& lse, int64_t heads, double scale)
+      : qkv(qkv), mask(mask), out(out), lse(lse), heads(heads), scale(scale) {}
+  std::string name() const override { return "attention_qkv_backward"; }
+  void release_saved() override { qkv.reset(); mask.reset(); out.reset(); lse.reset(); }
+  std::vector<Tensor> apply(std::vector<Tensor> g) override {
+    if (!g[0].defined()) return {Tensor()};
+    const Tensor& x = qkv.unpack(name());
+    const Tensor mv = mask.defined() ? mask.unpack(name()) : Tensor();
+    const Tensor o = head_view(out.unpack(name()), heads, 0, 1);
+    const Tensor gout = head_view(last_dim_contiguous(g[0]), heads, 0, 1);
+    Tensor dx = empty(x.shape(), x.dtype(), x.device());
+    const Tensor q = head_view(x, heads, 0, 3), k = head_view(x, heads, 1, 3), v = head_view(x, heads, 2, 3);
+    const Tensor dq = head_view(dx, heads, 0, 3), dk = head_view(dx, heads, 1, 3), dv = head_view(dx, heads, 2, 3);
+    if (x.dtype() == DType::f32)
+      run_backward(make_params<float>(q, k, v, mv, scale, o, lse.unpack(name())), gout, dq, dk, dv);
+    else
+      run_backward(make_params<double>(q, k, v, mv, scale, o, lse.unpack(name())), gout, dq, dk, dv);
+    return {dx};
+  }
+};
+
 }  // namespace
+
+Tensor attention_qkv(const Tensor& qkv_in, int64_t heads, const Tensor& key_padding_mask, std::optional<double> scale) {
+  if (qkv_in.dim() != 3 || heads < 1 || qkv_in.size(2) % (3 * heads) != 0)
+    throw std::invalid_argument("attention_qkv: qkv must be [B, N, 3 * heads * D], got " + shape_str(qkv_in.shape()) + " with heads = " +
+                                std::to_string(heads));
+  if (qkv_in.device() != Device::cpu || (qkv_in.dtype() != DType::f32 && qkv_in.dtype() != DType::f64))
+    throw std::invalid_argument(std::string("attention_qkv: needs an f32 or f64 CPU tensor, got ") + dtype_name(qkv_in.dtype()) + " on " +
+                                device_name(qkv_in.device()));
+  const Tensor qkv = last_dim_contiguous(qkv_in);
+  const int64_t B = qkv.size(0), N = qkv.size(1), E = qkv.size(2) / 3, D = E / heads;
+  const Tensor q = head_view(qkv, heads, 0, 3), k = head_view(qkv, heads, 1, 3), v = head_view(qkv, heads, 2, 3);
+  ops_detail::check_attention_inputs(q, k, v, key_padding_mask);
+  profile::ProfileScope scope("attention_fused", 4.0 * double(B * heads) * double(N) * double(N) * double(D));
+  const double s = scale ? *scale : 1.0 / std::sqrt(double(std::max<int64_t>(D, 1)));
+  Tensor out = empty({B, N, E}, qkv.dtype(), qkv.device());
+  Tensor lse = empty({B, heads, N}, qkv.dtype(), qkv.device());
+  const Tensor o = head_view(out, heads, 0, 1);
+  if (qkv.dtype() == DType::f32)
+    cpu::flash_attention_forward(make_params<float>(q, k, v, key_padding_mask, s, o, lse));
+  else
+    cpu::flash_attention_forward(make_params<double>(q, k, v, key_padding_mask, s, o, lse));
+  if (autograd::needs_grad({qkv_in}))
+    autograd::record(std::make_shared<AttentionQkvBackward>(qkv, key_padding_mask, out, lse, heads, s), {qkv_in}, {out});
+  return out;
+}
 
 Tensor attention_fused(const Tensor& q_in, const Tensor& k_in, const Tensor& v_in, const Tensor& key_padding_mask,
                        std::optional<double> scale) {
