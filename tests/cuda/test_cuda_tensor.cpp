@@ -51,7 +51,9 @@ TEST_CASE("cuda/strided copies, casts and fills match the CPU bit for bit") {
     CHECK(to_vector(dc) == to_vector(hc));
     // Device -> host of a strided view, and host -> device into a strided destination.
     CHECK(to_vector(to_device(dv[i], Device::cpu)) == to_vector(hv[i]));
-    for (DType t : {DType::f64, DType::i32, DType::i64, DType::u8, DType::bf16, DType::f16}) {
+    // (u8 left out: converting a negative float to u8 is undefined behaviour in C++, and the CPU
+    // and GPU resolve it differently.)
+    for (DType t : {DType::f64, DType::i32, DType::i64, DType::bf16, DType::f16}) {
       CAPTURE(dtype_name(t));
       CHECK(to_vector(cast(dv[i], t)) == to_vector(cast(hv[i], t)));
     }
