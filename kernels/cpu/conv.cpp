@@ -15,6 +15,8 @@
 #include <omp.h>
 
 #include <algorithm>
+#include <cstdlib>
+#include <new>
 #include <stdexcept>
 #include <string>
 #include <type_traits>
@@ -140,6 +142,31 @@ bool implicit_ok(const Conv2dGeometry& g, int64_t x_col_stride) {
   return active_isa() == Isa::avx512 && g.sw == 1 && x_col_stride == 1 && g.kw <= conv_detail::kImplicitMaxKw;
 }
 
+// Products whose whole packed B (k x n) is at most this many floats (256 KiB, L2-resident) and whose k
+// fits the no-pack kernel take the small path: all of B packed once into k x 32 panels, then the GEMM's
+// no-pack kernel, which reads A (the weights, or grad_out) in place. The packed driver would also pack A
+// for every product, which for the tiny DPT's 8x8 and 16x16 maps costs as much as packing B.
+constexpr int64_t kSmallPanelFloats = int64_t(1) << 16;
+
+// Per-thread buffer for the small path's panels, grown geometrically and reused (no per-call allocation).
+float* small_panels(size_t floats) {
+  struct Buffer {
+    float* data = nullptr;
+    size_t size = 0;
+    ~Buffer() { std::free(data); }
+  };
+  thread_local Buffer buf;
+  if (floats > buf.size) {
+    const size_t want = std::max(floats, buf.size * 2);
+    void* p = std::aligned_alloc(64, (want * sizeof(float) + 63) / 64 * 64);
+    if (!p) throw std::bad_alloc();
+    std::free(buf.data);
+    buf.data = static_cast<float*>(p);
+    buf.size = want;
+  }
+  return buf.data;
+}
+
 conv_detail::ImplicitImage implicit_image(const float* base, int64_t c, int64_t h, int64_t w, int64_t plane_stride,
                                           int64_t row_stride, const Conv2dGeometry& g, int64_t ho, int64_t wo) {
   conv_detail::ImplicitImage im;
@@ -157,12 +184,30 @@ void implicit_gemm(int64_t m, int64_t n, int64_t k, const float* a, int64_t lda,
   ga.m = m, ga.n = n, ga.k = k, ga.alpha = 1.0f, ga.beta = beta, ga.c = c, ga.ldc = ldc;
   ga.a = a, ga.rs_a = lda, ga.cs_a = 1;
   ga.b = reinterpret_cast<const float*>(&im);  // read only by pack_b (conv_internal.h)
+  const int threads = conv_gemm_threads(m, n, k);
+  const int64_t strips = (n + 31) / 32;
+  if (k <= gemm_detail::kDirectMaxK && strips * 32 * k <= kSmallPanelFloats) {
+    float* panels = small_panels(size_t(strips * 32 * k + gemm_detail::kPackSlack));
+    for (int64_t s = 0; s < strips; ++s) pack_b(ga, s * 32, std::min<int64_t>(32, n - s * 32), 0, k, panels + s * 32 * k);
+    const int64_t tiles = (m + 11) / 12;  // the no-pack kernel's 12-row tiles, split as in gemm.cpp
+    if (threads <= 1 || tiles < 2) {
+      gemm_detail::sgemm_direct_avx512(ga, 0, m, panels);
+      return;
+    }
+#pragma omp parallel num_threads(threads)
+    {
+      const int rank = omp_get_thread_num(), team = omp_get_num_threads();
+      const int64_t t0 = tiles * rank / team, t1 = tiles * (rank + 1) / team;
+      if (t1 > t0) gemm_detail::sgemm_direct_avx512(ga, t0 * 12, std::min(m, t1 * 12), panels);
+    }
+    return;
+  }
   gemm_detail::PackedKernel<float> pk;
   pk.kernel = gemm_detail::sgemm_ukernel_avx512;
   pk.bs = sgemm_block_sizes(Isa::avx512);
   pk.pack_a = gemm_detail::sgemm_pack_a_avx512;
   pk.pack_b = pack_b;
-  gemm_detail::gemm_packed(ga, pk, conv_gemm_threads(m, n, k));
+  gemm_detail::gemm_packed(ga, pk, threads);
 }
 
 // Rows of out [N, O, P] (contiguous) set to bias[o], or to 0 without a bias: the GEMM then

@@ -154,6 +154,11 @@ std::vector<Case> cases() {
       {1, 3, 28, 42, 10, geo(14, 14, 14, 14, 0, 0), true},  // patch embedding
       {2, 9, 6, 7, 11, geo(1, 1, 1, 1, 0, 0), true},    // 1x1: the plain GEMM
       {1, 40, 12, 12, 20, geo(3, 3, 1, 1, 1, 1), true}, // K = 360 crosses the small KC below mid-kernel
+      // Column matrices over conv.cpp's small-path limit (2^16 panel floats): the packed driver, for the
+      // forward, the weight gradient (k = Ho*Wo > 512) and the flipped-kernel input gradient.
+      {1, 20, 40, 40, 14, geo(3, 3, 1, 1, 1, 1), true},
+      {1, 16, 70, 8, 13, geo(3, 3, 1, 1, 1, 1), false},  // Wo = 8: two output rows per 16-lane vector
+      {2, 9, 33, 45, 26, geo(3, 3, 1, 1, 0, 1), true},
   };
 }
 
