@@ -205,12 +205,35 @@ __global__ void __launch_bounds__(kThreads, 1)
   for (int i = 0; i < BN / 2; ++i) fence_operand(d[i]);
 
   const int g = lane >> 2, t = lane & 3;
-  const int row = m0 + c * 64 + warp * 16 + g;
+  if constexpr (BN == 128) {
+    const int row = m0 + c * 64 + warp * 16 + g;
 #pragma unroll
-  for (int j = 0; j < BN / 8; ++j) {
-    const int col = n0 + j * 8 + 2 * t;
-    epilogue_store2(e, bt, row, col, d[4 * j], d[4 * j + 1]);
-    epilogue_store2(e, bt, row + 8, col, d[4 * j + 2], d[4 * j + 3]);
+    for (int j = 0; j < BN / 8; ++j) {
+      const int col = n0 + j * 8 + 2 * t;
+      epilogue_store2(e, bt, row, col, d[4 * j], d[4 * j + 1]);
+      epilogue_store2(e, bt, row + 8, col, d[4 * j + 2], d[4 * j + 3]);
+    }
+  } else {
+    // Staged epilogue (not yet measured, reached only with VIGT_WGMMA_BN=256): the register tile goes to
+    // shared memory with one store per pair, then a rolled loop applies the epilogue with coalesced
+    // stores. Unrolled per-pair epilogues made the BN=256 kernel's code so long that ncu showed 77 % of
+    // its stalls waiting for instruction fetch (bench/NOTES.md).
+    constexpr int ld = BN + 4;  // +4 floats: the 8 rows of a fragment store hit different banks
+    float* stage = reinterpret_cast<float*>(smem_raw + (base - raw));
+    asm volatile("bar.sync 1, 256;\n" ::: "memory");  // both consumer warpgroups are done reading the stages
+    const int r0 = c * 64 + warp * 16 + g;
+#pragma unroll
+    for (int j = 0; j < BN / 8; ++j) {
+      *reinterpret_cast<float2*>(&stage[r0 * ld + j * 8 + 2 * t]) = make_float2(d[4 * j], d[4 * j + 1]);
+      *reinterpret_cast<float2*>(&stage[(r0 + 8) * ld + j * 8 + 2 * t]) = make_float2(d[4 * j + 2], d[4 * j + 3]);
+    }
+    asm volatile("bar.sync 1, 256;\n" ::: "memory");
+#pragma unroll 1
+    for (int idx = tid - 128; idx < kBm * (BN / 2); idx += 256) {
+      const int r = idx / (BN / 2), cc = (idx % (BN / 2)) * 2;
+      const float2 v = *reinterpret_cast<const float2*>(&stage[r * ld + cc]);
+      epilogue_store2(e, bt, m0 + r, n0 + cc, v.x, v.y);
+    }
   }
 #else
   __trap();  // built for sm_90a only (kernels/cuda/CMakeLists.txt); wgmma_supported() keeps other devices out
@@ -318,15 +341,12 @@ const DeviceInfo& device_info() {
 }
 bool device_is_sm90() { return device_info().is90; }
 
-// 128 x 256 tiles do ~10 % more work per shared-memory byte than 128 x 128 ones, but come in half as many:
-// pick the width whose whole waves over the SMs cost less (a partial last wave costs a full one).
+// 128 x 256 tiles move 25 % fewer L2 bytes per flop than 128 x 128 ones and come in half as many, but
+// measured slower on the H100 (bench/NOTES.md, CUDA GEMM): 128 unless VIGT_WGMMA_BN pins 256.
 int pick_bn(const GemmParams& p) {
+  (void)p;
   const DeviceInfo& d = device_info();
-  if (d.forced_bn == 128 || d.forced_bn == 256) return d.forced_bn;
-  const int64_t mt = (p.m + kBm - 1) / kBm;
-  const int64_t t128 = mt * ((p.n + 127) / 128) * p.batch, t256 = mt * ((p.n + 255) / 256) * p.batch;
-  const double w128 = double((t128 + d.sms - 1) / d.sms), w256 = double((t256 + d.sms - 1) / d.sms) * 1.8;
-  return w256 < w128 ? 256 : 128;
+  return d.forced_bn == 256 ? 256 : 128;
 }
 
 template <int BN>
