@@ -119,7 +119,7 @@ __device__ __forceinline__ void wgmma_m64n256k16(float (&d)[128], uint64_t desc_
 // C = epilogue(op(A) op(B)) for one 128 x BN tile per block. map_a/map_b: 3D tensor maps (innermost the
 // contiguous dimension, then the other matrix dimension, then batch) over A and B, boxes as described
 // at the top. Grid (ceil(n/BN), ceil(m/128), batch), 384 threads, Tile<BN>::smem_bytes dynamic shared memory.
-template <int BN, int TransA, int TransB>
+template <int BN, bool Staged, int TransA, int TransB>
 __global__ void __launch_bounds__(kThreads, 1)
     gemm_wgmma_kernel(const __grid_constant__ CUtensorMap map_a, const __grid_constant__ CUtensorMap map_b, int k,
                       int a_batched, int b_batched, Epilogue e) {
@@ -205,7 +205,7 @@ __global__ void __launch_bounds__(kThreads, 1)
   for (int i = 0; i < BN / 2; ++i) fence_operand(d[i]);
 
   const int g = lane >> 2, t = lane & 3;
-  if constexpr (BN == 128) {
+  if constexpr (!Staged) {
     const int row = m0 + c * 64 + warp * 16 + g;
 #pragma unroll
     for (int j = 0; j < BN / 8; ++j) {
@@ -214,7 +214,7 @@ __global__ void __launch_bounds__(kThreads, 1)
       epilogue_store2(e, bt, row + 8, col, d[4 * j + 2], d[4 * j + 3]);
     }
   } else {
-    // Staged epilogue (not yet measured, reached only with VIGT_WGMMA_BN=256): the register tile goes to
+    // Staged epilogue (being measured: VIGT_WGMMA_BN=256, or VIGT_WGMMA_STAGED=1 for 128): the register tile goes to
     // shared memory with one store per pair, then a rolled loop applies the epilogue with coalesced
     // stores. Unrolled per-pair epilogues made the BN=256 kernel's code so long that ncu showed 77 % of
     // its stalls waiting for instruction fetch (bench/NOTES.md).
@@ -299,9 +299,9 @@ CUtensorMap make_map(const void* ptr, int64_t inner, int64_t outer, int64_t ld, 
   return map;
 }
 
-template <int BN, int TransA, int TransB>
+template <int BN, bool Staged, int TransA, int TransB>
 void launch_typed(const GemmParams& p, cudaStream_t s) {
-  auto kernel = gemm_wgmma_kernel<BN, TransA, TransB>;
+  auto kernel = gemm_wgmma_kernel<BN, Staged, TransA, TransB>;
   constexpr int smem = Tile<BN>::smem_bytes;
   static bool configured = [&] {
     VIGT_CUDA_CHECK(cudaFuncSetAttribute(kernel, cudaFuncAttributeMaxDynamicSharedMemorySize, smem));
@@ -321,7 +321,8 @@ void launch_typed(const GemmParams& p, cudaStream_t s) {
 struct DeviceInfo {
   bool is90 = false;  // compute capability 9.0 (sm_90a code runs on nothing else)
   int sms = 132;
-  int forced_bn = 0;  // VIGT_WGMMA_BN=128|256 pins the tile width (for benchmarking the choice)
+  int forced_bn = 0;    // VIGT_WGMMA_BN=128|256 pins the tile width (for benchmarking the choice)
+  bool staged = false;  // VIGT_WGMMA_STAGED=1: the staged epilogue for 128-wide tiles too
 };
 const DeviceInfo& device_info() {
   static const DeviceInfo info = [] {
@@ -335,6 +336,7 @@ const DeviceInfo& device_info() {
     }
     d.is90 = major == 9 && minor == 0;
     if (const char* env = std::getenv("VIGT_WGMMA_BN")) d.forced_bn = std::atoi(env);
+    if (const char* env = std::getenv("VIGT_WGMMA_STAGED")) d.staged = std::atoi(env) != 0;
     return d;
   }();
   return info;
@@ -349,14 +351,14 @@ int pick_bn(const GemmParams& p) {
   return d.forced_bn == 256 ? 256 : 128;
 }
 
-template <int BN>
+template <int BN, bool Staged>
 void launch_bn(const GemmParams& p, cudaStream_t s) {
   const int layout = (p.trans_a ? 2 : 0) + (p.trans_b ? 1 : 0);
   switch (layout) {
-    case 0: launch_typed<BN, 0, 0>(p, s); break;
-    case 1: launch_typed<BN, 0, 1>(p, s); break;
-    case 2: launch_typed<BN, 1, 0>(p, s); break;
-    default: launch_typed<BN, 1, 1>(p, s); break;
+    case 0: launch_typed<BN, Staged, 0, 0>(p, s); break;
+    case 1: launch_typed<BN, Staged, 0, 1>(p, s); break;
+    case 2: launch_typed<BN, Staged, 1, 0>(p, s); break;
+    default: launch_typed<BN, Staged, 1, 1>(p, s); break;
   }
 }
 
@@ -375,9 +377,11 @@ bool wgmma_supported(const GemmParams& p) {
 
 void launch_wgmma(const GemmParams& p, cudaStream_t s) {
   if (pick_bn(p) == 256)
-    launch_bn<256>(p, s);
+    launch_bn<256, true>(p, s);
+  else if (device_info().staged)
+    launch_bn<128, true>(p, s);
   else
-    launch_bn<128>(p, s);
+    launch_bn<128, false>(p, s);
 }
 
 }  // namespace vigt::cuda::detail
