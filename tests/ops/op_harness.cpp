@@ -227,7 +227,9 @@ bool check_cuda_parity(const OpCase& c) {
     MESSAGE("skipped CUDA parity: no CUDA device on this machine, or a build without CUDA");
     return false;
   }
-  for (const std::string& e : cuda_parity_errors(c)) FAIL_CHECK(e);
+  const std::vector<std::string> errors = cuda_parity_errors(c);
+  for (const std::string& e : errors) FAIL_CHECK(e);
+  CHECK_MESSAGE(errors.empty(), c.name << ": " << errors.size() << " CUDA parity failures");  // one assertion per case: the counts show what ran
   return true;
 }
 
