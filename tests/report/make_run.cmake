@@ -1,0 +1,20 @@
+# The fixture of tests/report: a real run folder, made by the real binaries.
+#   cmake -DTRAIN=... -DEVAL=... -DRENDER=... -DREPORT=... -DCONFIG=configs/micro.json -DOUT=dir -P make_run.cmake
+# micro's config with validation every 4 steps (so the validation curve has points) and 16 steps.
+file(REMOVE_RECURSE "${OUT}")
+file(MAKE_DIRECTORY "${OUT}")
+file(READ "${CONFIG}" cfg)
+string(JSON cfg SET "${cfg}" train val_every 4)
+set(config "${OUT}.config.json")
+file(WRITE "${config}" "${cfg}")
+set(data "synth:seed=1,scenes=8")
+function(run)
+  execute_process(COMMAND ${CMAKE_COMMAND} -E env OMP_NUM_THREADS=2 ${ARGN} RESULT_VARIABLE rc OUTPUT_VARIABLE out ERROR_VARIABLE err)
+  if(NOT rc EQUAL 0)
+    message(FATAL_ERROR "${ARGN}\nfailed (${rc}):\n${out}\n${err}")
+  endif()
+endfunction()
+run(${TRAIN} --config ${config} --data ${data} --steps 16 --seed 1 --quiet --out ${OUT})
+run(${EVAL} --weights ${OUT}/best.safetensors --data ${data} --max-frames 2 --rays 512 --json ${OUT}/eval.json)
+run(${RENDER} --weights ${OUT}/best.safetensors --data ${data} --out ${OUT}/renders --frames 1 --rays 512 --image 64)
+run(${REPORT} ${OUT})
