@@ -40,7 +40,8 @@ namespace vigt::cuda {
 //   mma_tf32         - tensor cores, mma.sync m16n8k8 TF32, cp.async multi-stage pipeline. f32 inputs only.
 //   mma_bf16         - tensor cores, mma.sync m16n8k16 BF16 with ldmatrix, cp.async pipeline. bf16 inputs only.
 //   wgmma_bf16       - sm_90a: TMA (bulk tensor copy) into swizzled smem, mbarrier pipeline, wgmma. bf16 only.
-//   cublas           - cuBLAS (cublasGemmEx / LtMatmul), when built with it; the benchmark baseline.
+//   cublas           - cuBLAS (cublasGemmStridedBatchedEx), when built with it; plain products only
+//                      (epilogue none); the benchmark baseline.
 //   best             - the fastest applicable: bf16 -> wgmma_bf16 (else mma_bf16); f32 -> mma_tf32 when
 //                      allow_tf32, else register_tiled. Shapes/alignments a fast kernel cannot take fall back.
 // The first three accept f32 and bf16 inputs (bf16 widened to f32 exactly).
