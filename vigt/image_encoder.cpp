@@ -14,6 +14,9 @@ VitAttention::VitAttention(int64_t dim, int64_t heads, Generator& gen) : heads(h
 
 Tensor VitAttention::forward(const Tensor& x) const {
   const int64_t B = x.size(0), N = x.size(1), E = x.size(2), D = E / heads;
+  // CPU: the fused kernel straight on the packed projection (no select/permute copies; bitwise the same values).
+  if (x.device() == Device::cpu && (x.dtype() == DType::f32 || x.dtype() == DType::f64))
+    return proj->forward(attention_qkv(qkv->forward(x), heads, Tensor(), 1.0 / std::sqrt(double(D))));  // [B, N, E]
   Tensor t = reshape(qkv->forward(x), {B, N, 3, heads, D});            // [B, N, 3, H, D]
   t = permute(t, {2, 0, 3, 1, 4});                                     // [3, B, H, N, D] (a view)
   Tensor o = attention(select(t, 0, 0), select(t, 0, 1), select(t, 0, 2), Tensor(), 1.0 / std::sqrt(double(D)));  // [B, H, N, D]
