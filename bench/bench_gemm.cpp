@@ -233,6 +233,18 @@ void register_all() {
   const Impl impls[] = {Impl::vigt, Impl::onednn, Impl::openblas, Impl::eigen};
   const Case big[] = {{1024, 1024, 1024, false}, {2048, 2048, 2048, false}, {2304, 768, 768, false},
                       {2304, 3072, 768, false},  {1024, 1024, 4096, false}};
+  // The ViT block's linears (bench_vit_block: 6 x 216 tokens, E 384): forward x W^T is NT, the backward's
+  // dX = g W is NN; K = 384 or 1536, so one or two KC blocks.
+  const Case vit[] = {{1296, 1152, 384, true}, {1296, 1536, 384, true}, {1296, 384, 1536, true},
+                      {1296, 384, 1152, false}, {1296, 1536, 384, false}};
+  for (const Case& cs : vit)
+    for (int t : {1, 2})
+      for (Impl impl : impls) {
+        if (!available(impl)) continue;
+        benchmark::RegisterBenchmark(case_name(impl_name(impl), "sgemm", cs, t).c_str(),
+                                     [=](benchmark::State& s) { bench_sgemm(s, impl, cs, t); })
+            ->Unit(benchmark::kMillisecond);
+      }
   // The model's small and skinny products (no-pack path): per-head attention and the decoder MLP.
   const Case small[] = {{216, 216, 64, true}, {216, 64, 216, false}, {65536, 64, 64, false}, {65536, 16, 64, false}};
   for (const Case& base : big)
