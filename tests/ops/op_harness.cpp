@@ -21,7 +21,7 @@ Tensor noncontiguous_copy(const Tensor& t) {
   const int64_t n = t.dim();
   Shape rev(t.shape().rbegin(), t.shape().rend());
   rev.push_back(2);
-  Tensor buffer = zeros(rev, t.dtype());
+  Tensor buffer = zeros(rev, t.dtype(), t.device());
   Tensor strided = view::select(buffer, -1, 1);  // rev shape, strides doubled
   std::vector<int64_t> back(n);
   for (int64_t i = 0; i < n; ++i) back[i] = n - 1 - i;
@@ -175,14 +175,24 @@ constexpr double kF64Rtol = 2e-10, kF64Atol = 2e-12, kGradRtol = 1e-9, kGradAtol
 std::vector<std::string> cuda_parity_errors(const OpCase& c) {
   std::vector<std::string> errors;
   cuda::init();
-  for (const DType dtype : {DType::f32, DType::f64}) {
-    const std::string tag = c.name + " [" + dtype_name(dtype) + "]";
+  // f32 and f64 on contiguous device inputs, then f64 with every device input (and the incoming
+  // gradient) a strided, transposed view, as check_noncontiguous does on the CPU.
+  struct Mode {
+    DType dtype;
+    bool strided;
+  };
+  std::vector<Mode> modes = {{DType::f32, false}, {DType::f64, false}};
+  if (c.noncontiguous) modes.push_back({DType::f64, true});
+  for (const Mode& mode : modes) {
+    const DType dtype = mode.dtype;
+    const std::string tag = c.name + " [" + dtype_name(dtype) + (mode.strided ? ", strided cuda inputs" : "") + "]";
     const bool grads = dtype == DType::f64 && c.gradcheck;
     try {
       std::vector<Tensor> host = make_inputs(c, dtype, grads);
       std::vector<Tensor> dev;
       for (const Tensor& t : host) {
         Tensor d = to_device(t.detach(), Device::cuda);
+        if (mode.strided && d.dim() > 0) d = noncontiguous_copy(d);
         if (t.requires_grad()) d.set_requires_grad(true);
         dev.push_back(d);
       }
@@ -203,7 +213,8 @@ std::vector<std::string> cuda_parity_errors(const OpCase& c) {
       Generator gen(seed_of(c) + 3);
       const Tensor w = uniform(y_host.shape(), -1.0, 1.0, DType::f64, gen);
       backward(y_host, w);
-      backward(y_dev, to_device(w, Device::cuda));
+      const Tensor w_dev = to_device(w, Device::cuda);
+      backward(y_dev, mode.strided ? noncontiguous_copy(w_dev) : w_dev);
       for (size_t k = 0; k < host.size(); ++k) {
         if (!host[k].requires_grad()) continue;
         const Tensor gh = host[k].grad(), gd = dev[k].grad();

@@ -12,7 +12,7 @@
 //    instead: outputs and gradients must agree with the contiguous run;
 //  - cuda (check_cuda_parity, CTest op/<id>/cuda): the same case with every input moved to the GPU,
 //    against the CPU run on the same inputs: the f32 and f64 forwards, and the f64 gradients of
-//    L = sum(out * w). An op without a CUDA kernel fails here, naming itself (ops never fall back
+//    L = sum(out * w); then again in f64 with every device input a strided, transposed view. An op without a CUDA kernel fails here, naming itself (ops never fall back
 //    to the CPU silently). Without a GPU, or in a build without CUDA, it says it skipped and passes.
 #include <doctest/doctest.h>
 

@@ -48,7 +48,7 @@ TEST_CASE("harness/cuda parity catches a wrong device result") {
   });
   c.gradcheck = false;
   const auto errors = test::cuda_parity_errors(c);
-  REQUIRE(errors.size() == 2);  // f32 and f64
+  REQUIRE(errors.size() == 3);  // f32, f64 and f64 on strided inputs
   CHECK(errors[0].find("forward (cuda vs cpu)") != std::string::npos);
 }
 
@@ -60,8 +60,9 @@ TEST_CASE("harness/cuda parity catches a wrong device gradient") {
     return mul(in[0], 2.0);
   });
   const auto errors = test::cuda_parity_errors(c);
-  REQUIRE(errors.size() == 1);
+  REQUIRE(errors.size() == 2);  // f64 on contiguous and on strided inputs (f32 compares forwards only)
   CHECK(errors[0].find("gradient of input 0") != std::string::npos);
+  CHECK(errors[1].find("strided cuda inputs") != std::string::npos);
 }
 
 TEST_CASE("harness/cuda parity reports an op without a CUDA kernel, and a CPU result") {
@@ -70,11 +71,11 @@ TEST_CASE("harness/cuda parity reports an op without a CUDA kernel, and a CPU re
     if (in[0].device() == Device::cuda) throw std::runtime_error("some_op: no CUDA kernel in this build yet");
     return mul(in[0], 2.0);
   }));
-  REQUIRE(missing.size() == 2);
+  REQUIRE(missing.size() == 3);
   CHECK(missing[0].find("no CUDA kernel") != std::string::npos);
   const auto on_cpu = test::cuda_parity_errors(doubling_case([](const std::vector<Tensor>& in) {
     return mul(in[0].device() == Device::cuda ? to_device(in[0], Device::cpu) : in[0], 2.0);
   }));
-  REQUIRE(on_cpu.size() == 2);
+  REQUIRE(on_cpu.size() == 3);
   CHECK(on_cpu[0].find("returned a cpu tensor") != std::string::npos);
 }
