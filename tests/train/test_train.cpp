@@ -6,6 +6,7 @@
 #include <sys/wait.h>
 #include <unistd.h>
 
+#include <cmath>
 #include <cstdlib>
 #include <filesystem>
 #include <fstream>
@@ -70,6 +71,19 @@ TEST_CASE("train/the loss falls on synthetic data (micro, 40 steps)") {
   CHECK(fs::exists(d / "summary.json"));
   CHECK(fs::exists(d / "best.safetensors"));
   CHECK(vigt::apps::list_checkpoints(d).size() == 2);  // keep_last = 2
+  // The last step validates: loss, and depth rendered along the validation frames' LiDAR rays.
+  std::ifstream in(d / "metrics.jsonl");
+  std::string line, last_line;
+  while (std::getline(in, line)) last_line = line;
+  const auto j = nlohmann::json::parse(last_line);
+  REQUIRE(j.contains("val_absrel"));
+  REQUIRE(j.contains("val_chamfer"));
+  const double absrel = j["val_absrel"].get<double>(), chamfer = j["val_chamfer"].get<double>();
+  CHECK(std::isfinite(absrel));
+  CHECK(absrel > 0);  // a 40-step micro model is not exact
+  CHECK(absrel < 5);  // rendered depths stay inside the ROI: |d - r| / r is bounded
+  CHECK(std::isfinite(chamfer));
+  CHECK(chamfer > 0);
   fs::remove_all(d);
 }
 

@@ -200,14 +200,20 @@ Batch BatchLoader::get(int64_t step) {
   return batch;
 }
 
-std::vector<TrainSample> validation_samples(const FrameSource& source, int64_t short_side, const TrainConfig& cfg,
-                                            uint64_t seed, int64_t count, const std::string& split) {
+std::vector<int64_t> validation_indices(const FrameSource& source, int64_t count, const std::string& split) {
   std::vector<int64_t> idx = source.indices(split);
   if (idx.empty()) idx = source.indices("train");
+  if (int64_t(idx.size()) > count) idx.resize(size_t(std::max<int64_t>(count, 0)));
+  return idx;
+}
+
+std::vector<TrainSample> validation_samples(const FrameSource& source, int64_t short_side, const TrainConfig& cfg,
+                                            uint64_t seed, int64_t count, const std::string& split) {
+  const std::vector<int64_t> idx = validation_indices(source, count, split);
   std::vector<TrainSample> out;
   TrainConfig val_cfg = cfg;
   val_cfg.camera_dropout = 0.0;
-  for (int64_t k = 0; k < std::min<int64_t>(count, int64_t(idx.size())); ++k)
+  for (int64_t k = 0; k < int64_t(idx.size()); ++k)
     out.push_back(make_sample(source.frame(idx[k]), source.info(idx[k]), short_side, val_cfg, seed ^ 0x5EEDull, uint64_t(1) << 40 | uint64_t(k)));
   return out;
 }

@@ -82,6 +82,9 @@ class BatchLoader {
   std::future<Batch> prefetch_;
 };
 
+// The frames validation uses: the first `count` of `split`, or of train when there is none.
+std::vector<int64_t> validation_indices(const FrameSource& source, int64_t count, const std::string& split = "val");
+
 // Fixed validation samples (the first `count` of the val split, or of train when there is no
 // val split), with queries keyed apart from training's.
 std::vector<TrainSample> validation_samples(const FrameSource& source, int64_t short_side, const TrainConfig& cfg,

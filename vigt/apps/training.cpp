@@ -1,6 +1,8 @@
 #include "vigt/apps/training.h"
 
 #include "autograd/ops/ops.h"
+#include "vigt/apps/evaluation.h"
+#include "vigt/eval/model_field.h"
 #include "vigt/summary.h"
 
 namespace vigt::apps {
@@ -16,6 +18,26 @@ double validation_loss(const model::ViGT& model, const std::vector<TrainSample>&
   double total = 0;
   for (const TrainSample& s : samples) total += forward_loss(model, collate({s})).item();
   return samples.empty() ? 0.0 : total / double(samples.size());
+}
+
+DepthValidation validation_depth(const model::ViGT& model, const std::vector<TrainSample>& samples,
+                                 const std::vector<data::Frame>& frames, int64_t rays) {
+  NoGradGuard no_grad;
+  EvalOptions opt;
+  opt.max_rays = rays;
+  opt.voxels_enabled = false;
+  opt.rays.roi.min = opt.voxels.grid.origin = model.config.roi_min;
+  opt.rays.roi.max = model.config.roi_max;
+  DepthValidation v;
+  const size_t n = std::min(samples.size(), frames.size());
+  for (size_t k = 0; k < n; ++k) {
+    Tensor bev = model.encode({samples[k].cameras});  // [1, F, H, W]
+    const eval::LogitField field = eval::folded_field(std::make_shared<eval::FoldedDecoder>(*model.decoder, bev));
+    const FrameMetrics m = evaluate_frame(field, frames[k], samples[k].info, nullptr, opt);
+    v.absrel += m.absrel / double(n);
+    v.chamfer += m.chamfer.chamfer / double(n);
+  }
+  return v;
 }
 
 double step_flops(const model::ViGTConfig& config, const Batch& batch) {

@@ -47,6 +47,10 @@ using namespace vigt::apps;
 
 namespace {
 
+// LiDAR rays per validation frame scored for depth AbsRel and Chamfer: enough for a stable mean
+// (the per-ray error is averaged), few enough that validation stays a small part of a run.
+constexpr int64_t kValidationRays = 512;
+
 std::atomic<bool> g_stop{false};
 extern "C" void on_signal(int) { g_stop = true; }
 
@@ -380,6 +384,9 @@ int main(int argc, char** argv) {
     const int64_t short_side = mcfg.image_short_side;
     BatchLoader loader(*source, short_side, tcfg, seed, rank, world);
     const auto val = tcfg.val_every > 0 ? validation_samples(*source, short_side, tcfg, seed, tcfg.val_samples) : std::vector<TrainSample>{};
+    std::vector<data::Frame> val_frames;  // the same scenes, for depth along their LiDAR rays
+    if (tcfg.val_every > 0)
+      for (int64_t i : validation_indices(*source, tcfg.val_samples)) val_frames.push_back(source->frame(i));
     const std::vector<Tensor> params = model.parameters(/*trainable_only=*/true);
     std::unique_ptr<GradReducer> reducer;
     if (world > 1) reducer = std::make_unique<GradReducer>(*comm, params, size_t(bucket_mb * 1024 * 1024));
@@ -526,6 +533,11 @@ int main(int argc, char** argv) {
           v = total / double(val.size());
         }
         m["val_loss"] = v;
+        if (lead) {  // depth metrics on rank 0 alone: every rank holds the same weights
+          const DepthValidation d = validation_depth(model, val, val_frames, kValidationRays);
+          m["val_absrel"] = d.absrel;
+          m["val_chamfer"] = d.chamfer;
+        }
         if (v < meta.best_val_loss) {
           meta.best_val_loss = v;
           meta.step = step + 1;
@@ -555,7 +567,9 @@ int main(int argc, char** argv) {
         }
         if (tty) std::fprintf(stderr, "\r%s", line);
         else if ((step + 1) % 10 == 0 || step + 1 == tcfg.steps || step == start_step) std::fprintf(stderr, "%s\n", line);
-        if (validate) std::fprintf(stderr, "%sval loss %.4f (best %.4f)\n", tty ? "\n" : "", m["val_loss"].get<double>(), meta.best_val_loss);
+        if (validate)
+          std::fprintf(stderr, "%sval loss %.4f (best %.4f)  depth AbsRel %.4f  Chamfer %.3f m\n", tty ? "\n" : "", m["val_loss"].get<double>(),
+                       meta.best_val_loss, m["val_absrel"].get<double>(), m["val_chamfer"].get<double>());
       }
       if (tcfg.checkpoint_every > 0 && (step + 1) % tcfg.checkpoint_every == 0) save(step + 1);
     }
