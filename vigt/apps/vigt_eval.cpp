@@ -27,7 +27,7 @@ int main(int argc, char** argv) {
   std::string weights, data_spec, json_path, config_path, splits = "val,heldout", depth = "normalized", drop;
   int64_t rays = 2048, threads = 0, max_frames = 0, chunk = 65536;
   double stop = 1e-4;
-  bool plain = false, no_voxels = false, per_frame = false;
+  bool plain = false, no_voxels = false, per_frame = false, zero_images = false;
   app.add_option("--weights", weights, "checkpoint (ckpt-*.safetensors, a folder of them, or official-key weights)")->required();
   app.add_option("--data", data_spec, "a folder of frames (vigt-synth output) or synth:seed=S,scenes=N[,res=R]")->required();
   app.add_option("--json", json_path, "write the metrics here");
@@ -43,6 +43,7 @@ int main(int argc, char** argv) {
   app.add_flag("--plain", plain, "decode through ViGT::decode instead of the folded fast path");
   app.add_flag("--no-voxels", no_voxels, "skip the voxel metrics");
   app.add_flag("--per-frame", per_frame, "include per-frame rows in the JSON");
+  app.add_flag("--zero-images", zero_images, "feed zero images, as the image-blind control (train.zero_images) was trained");
   CLI11_PARSE(app, argc, argv);
   try {
     if (threads > 0) omp_set_num_threads(int(threads));
@@ -72,7 +73,10 @@ int main(int argc, char** argv) {
       for (size_t d = 0; d < drops.size(); ++d) {
         const int64_t non_front = int64_t(frame.cameras.size()) - (frame.front_camera_idx >= 0 ? 1 : 0);
         if (drops[d] > non_front) continue;
-        Tensor bev = model->encode({apps::frame_cameras(frame, model->config.image_short_side, drops[d])});
+        model::CameraSet cams = apps::frame_cameras(frame, model->config.image_short_side, drops[d]);
+        if (zero_images)
+          for (Tensor& im : cams.images) im = zeros(im.shape());
+        Tensor bev = model->encode({cams});
         eval::LogitField field = plain ? eval::model_field(*model, bev)
                                        : eval::folded_field(std::make_shared<eval::FoldedDecoder>(*model->decoder, bev));
         apps::FrameMetrics m = apps::evaluate_frame(field, frame, info, gt ? &*gt : nullptr, opt);
@@ -88,7 +92,7 @@ int main(int argc, char** argv) {
       std::printf("\n--- %lld non-front camera(s) dropped ---\n%s", (long long)drops[d], apps::format_tables(reports[d], "ViGT").c_str());
       j["drop_cameras"][std::to_string(drops[d])] = nlohmann::json::parse(apps::report_json(reports[d], per_frame));
     }
-    j["settings"] = {{"weights", weights}, {"data", data_spec}, {"split", splits}, {"rays_per_frame", rays}, {"depth", depth},
+    j["settings"] = {{"weights", weights}, {"data", data_spec}, {"split", splits}, {"rays_per_frame", rays}, {"zero_images", zero_images}, {"depth", depth},
                      {"stop_transmittance", stop}, {"step", opt.rays.step}, {"voxel_points", opt.voxels.points_per_voxel},
                      {"threshold", opt.voxels.threshold}, {"path", plain ? "plain" : "folded"}};
     if (!json_path.empty()) {
