@@ -29,6 +29,8 @@ struct Scalars {
   float b1, one_minus_b1, b2, one_minus_b2, neg_step_size, bc2_sqrt, eps;
 };
 
+// tensors: the table of parameters (pointers to p, g, m, v, their length, their decay factor);
+// chunks: one (tensor, start) per block, kChunk elements each; s: the step's float scalars.
 __global__ void adamw_kernel(const TensorEntry* tensors, const ChunkEntry* chunks, Scalars s) {
   const ChunkEntry c = chunks[blockIdx.x];
   const TensorEntry t = tensors[c.tensor];

@@ -27,6 +27,8 @@ void check_stats(const Tensor& x, const Tensor& mean, const Tensor& rstd) {
       fail("mean/rstd must be contiguous " + shape_str(rows) + " tensors of x's dtype, got " + shape_str(t->shape()));
 }
 
+// p: rows of the last dim for [x, y]; w, b: [C] with strides sw, sb, or null; mean, rstd: [rows]
+// contiguous outputs (row r at index r). One block per row.
 template <typename T>
 __global__ void forward_kernel(RowIndexer<2> p, const T* x, const T* w, int64_t sw, const T* b, int64_t sb, double eps, T* y, T* mean,
                                T* rstd) {
@@ -60,6 +62,8 @@ __global__ void forward_kernel(RowIndexer<2> p, const T* x, const T* w, int64_t 
   }
 }
 
+// p: rows for [g, x, gx]; w: [C] stride sw or null; mean, rstd: the forward's [rows] statistics;
+// gx: result, any strides. One block per row.
 template <typename T>
 __global__ void backward_dx_kernel(RowIndexer<3> p, const T* g, const T* x, const T* w, int64_t sw, const T* mean, const T* rstd, T* gx) {
   __shared__ double scratch[kRowThreads];
@@ -88,7 +92,8 @@ __global__ void backward_dx_kernel(RowIndexer<3> p, const T* g, const T* x, cons
   }
 }
 
-// grid (ceil(C / 256), chunks): thread c of chunk k sums column c over rows [k*kRowChunk, ...) in order.
+// grid (ceil(C / 256), chunks): thread c of chunk k sums column c over rows [k*kRowChunk, ...) in
+// order, into pw/pb [chunks, C] (double, row-major); p: rows for [g, x, -]; mean, rstd: [rows].
 template <typename T>
 __global__ void backward_dwdb_partial(RowIndexer<3> p, const T* g, const T* x, const T* mean, const T* rstd, double* pw, double* pb) {
   const int64_t c = int64_t(blockIdx.x) * blockDim.x + threadIdx.x;
@@ -108,6 +113,7 @@ __global__ void backward_dwdb_partial(RowIndexer<3> p, const T* g, const T* x, c
   pb[int64_t(blockIdx.y) * n + c] = ab;
 }
 
+// gw[c * sgw] / gb[c * sgb] (either null) = sum over k of pw/pb [k, c], k in order; n = C.
 template <typename T>
 __global__ void backward_dwdb_final(const double* pw, const double* pb, int64_t chunks, int64_t n, T* gw, int64_t sgw, T* gb, int64_t sgb) {
   const int64_t c = int64_t(blockIdx.x) * blockDim.x + threadIdx.x;

@@ -35,7 +35,9 @@ struct Reducer {
   }
 };
 
-// kept: [x, out] offsets over the kept dims; red: x offsets over the reduced dims.
+// kept: [x, out] offsets over the kept dims (n_out outputs); red: x offsets over the reduced dims
+// (n_red elements per output); x: input, any strides; out: keepdim-layout output, any strides;
+// op: sum / max / min. One thread per output, its elements in index order.
 template <typename T>
 __global__ void reduce_per_thread(StridedIndexer<2> kept, StridedIndexer<1> red, int64_t n_out, int64_t n_red, const T* x, T* out,
                                   ReduceOp op) {
@@ -54,6 +56,8 @@ __global__ void reduce_per_thread(StridedIndexer<2> kept, StridedIndexer<1> red,
   }
 }
 
+// Same arguments as reduce_per_thread; one block of kBlock threads per output (grid-stride over
+// outputs), thread t taking elements t, t + kBlock, ..., then a fixed shared-memory tree.
 template <typename T>
 __global__ void reduce_per_block(StridedIndexer<2> kept, StridedIndexer<1> red, int64_t n_out, int64_t n_red, const T* x, T* out,
                                  ReduceOp op) {
@@ -85,6 +89,7 @@ __global__ void reduce_per_block(StridedIndexer<2> kept, StridedIndexer<1> red, 
   }
 }
 
+// x: n contiguous elements; block b writes partial[b] = sum of x[i]^2 over [b*chunk, (b+1)*chunk).
 template <typename T>
 __global__ void squares_partial(const T* x, int64_t n, int64_t chunk, double* partial) {
   __shared__ double scratch[kBlock];
@@ -95,6 +100,7 @@ __global__ void squares_partial(const T* x, int64_t n, int64_t chunk, double* pa
   if (threadIdx.x == 0) partial[blockIdx.x] = s;
 }
 
+// One block: *total = sum of partial[0 .. n) (strided per thread, then a fixed tree).
 __global__ void sum_partials(const double* partial, int64_t n, double* total) {
   __shared__ double scratch[kBlock];
   double s = 0;

@@ -21,6 +21,8 @@ void check_shapes(const char* op, const Tensor& a, const Tensor& b, int64_t dim)
     throw std::invalid_argument(std::string("kernels/cuda/softmax.cu: ") + op + ": dim " + std::to_string(dim) + " out of range for " + shape_str(a.shape()));
 }
 
+// p: rows along dim for [x, y] (base offsets per row, steps along the row); x: input, y: output,
+// both any strides; log_form: log_softmax instead of softmax. One block per row.
 template <typename T>
 __global__ void forward_kernel(RowIndexer<2> p, const T* x, T* y, bool log_form) {
   __shared__ double dscratch[kRowThreads];
@@ -57,6 +59,7 @@ __global__ void forward_kernel(RowIndexer<2> p, const T* x, T* y, bool log_form)
   }
 }
 
+// p: rows for [g, y, gx]; g: incoming gradient, y: the forward output, gx: result; any strides.
 template <typename T>
 __global__ void backward_kernel(RowIndexer<3> p, const T* g, const T* y, T* gx, bool log_form) {
   __shared__ double dscratch[kRowThreads];
