@@ -3,13 +3,14 @@
 # machine has nvcc but not doctest/Eigen/nlohmann-json), logging under $OUT (default: ./cuda-logs).
 # Here, after `ninja -C build-cuda-ops test_ops test_cuda test_cuda_ops`:
 #   mkdir -p .devbin-ops && cp build-cuda-ops/tests/ops/test_ops build-cuda-ops/tests/cuda/test_cuda \
-#     build-cuda-ops/tests/cuda/test_cuda_ops tests/cuda/device_run.sh .devbin-ops/
+#     build-cuda-ops/tests/cuda/test_cuda_ops tests/cuda/device_run.sh /lib/x86_64-linux-gnu/libgomp.so.1 .devbin-ops/
 # (.devbin-ops ignored through .git/info/exclude), then on the device, carrying .devbin-ops:
 #   bash .devbin-ops/device_run.sh            # SAN='op/*/cuda' also runs compute-sanitizer
 set -u
 cd "$(dirname "$0")"
 OUT=${OUT:-$PWD/cuda-logs}
 mkdir -p "$OUT"
+export LD_LIBRARY_PATH=$PWD:${LD_LIBRARY_PATH:-}  # a carried libgomp.so.1, if the machine has none
 # libcublas.so.13 (the GEMM's optional cuBLAS backend): from the toolkit, else from the Python wheels.
 if ldd ./test_ops | grep -q "libcublas.so.13 => not found"; then
   lib=$(find / -name libcublas.so.13 -not -path '/proc/*' 2>/dev/null | head -1)
