@@ -5,6 +5,11 @@
 // Why 12 x 32: 24 zmm accumulators (of 32 registers) + 2 B vectors + 1 broadcast. Per k step the tile
 // does 24 FMAs = 12 cycles on Zen 5's two 512-bit FMA pipes, against 2 vector loads + 12 broadcasts
 // (14 loads, under 2 per cycle), and 24 independent chains hide the 4-cycle FMA latency (8 needed).
+// GCC 12 flags its own shuffle intrinsics (they start from an undefined vector) as (maybe-)uninitialized
+// when inlined into transpose16: a known false positive, silenced for this file only (as in
+// flash_attention_avx512.cpp).
+#pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
+#pragma GCC diagnostic ignored "-Wuninitialized"
 #include <immintrin.h>
 
 #include <algorithm>
