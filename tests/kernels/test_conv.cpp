@@ -200,13 +200,19 @@ TEST_CASE("kernels/conv2d float gives the same bits at 1 and 2 threads") {
     for (int64_t i = 0; i < t.numel(); ++i) t.data<float>()[i] = d(rng);
     return t;
   };
-  for (int64_t o : {32, 96}) {
-    Case k{2, 48, 32, 32, o, Conv2dGeometry{3, 3, 1, 1, 1, 1}, true};
-    const Tensor x = fill({k.n, k.c, k.h, k.w}), w = fill({k.o, k.c, 3, 3}), b = fill({k.o}), gy = fill({k.n, k.o, 32, 32});
+  // 32x32 maps: the packed driver; 12x12 with 96 outputs: the small path (panels <= 2^16 floats) at
+  // 8 MFLOP, above the 2-thread threshold.
+  const Case all[] = {{2, 48, 32, 32, 32, Conv2dGeometry{3, 3, 1, 1, 1, 1}, true},
+                      {2, 48, 32, 32, 96, Conv2dGeometry{3, 3, 1, 1, 1, 1}, true},
+                      {1, 32, 12, 12, 96, Conv2dGeometry{3, 3, 1, 1, 1, 1}, true}};
+  for (const Case& k : all) {
+    CAPTURE(label(k));
+    const int64_t ho = k.h, wo = k.w;  // 3x3 pad 1
+    const Tensor x = fill({k.n, k.c, k.h, k.w}), w = fill({k.o, k.c, 3, 3}), b = fill({k.o}), gy = fill({k.n, k.o, ho, wo});
     auto at = [&](int threads) {
       const int before = omp_get_max_threads();
       omp_set_num_threads(threads);
-      Result r = run_kernels(k, x, w, b, gy, 32, 32);
+      Result r = run_kernels(k, x, w, b, gy, ho, wo);
       omp_set_num_threads(before);
       return r;
     };
