@@ -14,6 +14,7 @@ endif()
 set(VIGT_CUDA AUTO CACHE STRING "Build the CUDA backend: AUTO (when nvcc is found), ON or OFF")
 set_property(CACHE VIGT_CUDA PROPERTY STRINGS AUTO ON OFF)
 option(VIGT_SANITIZE "Build with AddressSanitizer + UndefinedBehaviorSanitizer" OFF)
+option(VIGT_FUZZ "Build the libFuzzer targets fuzz_<reader> of tests/fuzz (clang only; docs/reliability.md)" OFF)
 option(VIGT_BUILD_TESTS "Build the tests" ON)
 option(VIGT_BUILD_BENCH "Build the benchmarks" ON)
 set(VIGT_SHARED_DIR "${CMAKE_SOURCE_DIR}/../shared" CACHE PATH
@@ -29,6 +30,14 @@ find_package(Threads REQUIRED)
 
 if(VIGT_SANITIZE)
   add_compile_options(-fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=undefined)
+  add_link_options(-fsanitize=address,undefined)
+endif()
+if(VIGT_FUZZ)
+  if(NOT CMAKE_CXX_COMPILER_ID MATCHES "Clang")
+    message(FATAL_ERROR "VIGT_FUZZ=ON needs clang (libFuzzer): -DCMAKE_CXX_COMPILER=clang++")
+  endif()
+  # Coverage instrumentation everywhere, libFuzzer's main only in the fuzz_* executables.
+  add_compile_options(-fsanitize=fuzzer-no-link,address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=undefined)
   add_link_options(-fsanitize=address,undefined)
 endif()
 

@@ -221,7 +221,7 @@ Frame load_frame(const fs::path& dir, const LoadOptions& options) {
     if (!f) throw DataError(calib_name, "cannot open for reading");
     try {
       calib = Json::parse(f);
-    } catch (const Json::parse_error& e) {
+    } catch (const Json::exception& e) {  // parse_error, and out_of_range for a number like 1e999
       throw DataError(calib_name, std::string("not valid JSON: ") + e.what());
     }
   }

@@ -2,6 +2,7 @@
 
 #include <stb/stb_image.h>
 
+#include <algorithm>
 #include <csetjmp>
 #include <cstdio>
 #include <fstream>
@@ -30,8 +31,23 @@ Tensor hwc_to_chw(const unsigned char* src, int64_t h, int64_t w) {
   return out;
 }
 
+// Camera images are a few megapixels; the largest sensors in driving datasets are about 8. A
+// header claiming more than this is corrupt or hostile, and refusing it before decoding saves
+// allocating gigabytes for a file of a few bytes (libjpeg allows 65500 x 65500, stb 2^24 a side).
+constexpr uint64_t kMaxPixels = uint64_t(1) << 25;  // 33.5 megapixels: 8K UHD (7680 x 4320) fits
+
+std::string too_many_pixels(uint64_t w, uint64_t h) {
+  return "image is " + std::to_string(w) + " x " + std::to_string(h) + " pixels, more than the " + std::to_string(kMaxPixels) +
+         "-pixel limit for camera images (a corrupt header?)";
+}
+
 bool is_jpeg(const unsigned char* bytes, size_t size) {
   return size >= 3 && bytes[0] == 0xFF && bytes[1] == 0xD8 && bytes[2] == 0xFF;
+}
+
+bool is_png(const unsigned char* bytes, size_t size) {
+  static const unsigned char magic[8] = {0x89, 'P', 'N', 'G', '\r', '\n', 0x1A, '\n'};
+  return size >= 8 && std::equal(magic, magic + 8, bytes);
 }
 
 // libjpeg reports errors through a callback that must not return; we longjmp back out of the
@@ -68,6 +84,11 @@ bool jpeg_decode_rgb(const unsigned char* bytes, size_t size, std::vector<unsign
   jpeg_create_decompress(&cinfo);
   jpeg_mem_src(&cinfo, bytes, static_cast<unsigned long>(size));
   jpeg_read_header(&cinfo, TRUE);
+  if (uint64_t(cinfo.image_width) * cinfo.image_height > kMaxPixels) {
+    std::snprintf(errors.message, sizeof errors.message, "%s", too_many_pixels(cinfo.image_width, cinfo.image_height).c_str());
+    jpeg_destroy_decompress(&cinfo);
+    return false;
+  }
   cinfo.out_color_space = JCS_RGB;  // greyscale and YCbCr both come out as RGB, like PIL's convert('RGB')
   jpeg_start_decompress(&cinfo);
   h = cinfo.output_height;
@@ -87,6 +108,10 @@ bool jpeg_decode_rgb(const unsigned char* bytes, size_t size, std::vector<unsign
 Tensor decode_image_bytes(const unsigned char* bytes, size_t size, const std::string& name, JpegDecoder jpeg) {
   if (size == 0) throw DataError(name, "image file is empty");
   if (size > size_t(std::numeric_limits<int>::max())) throw DataError(name, "image file is larger than 2 GiB");
+  // stb_image also reads BMP, GIF, PSD, TGA, ...: formats no camera writes, whose stb decoders
+  // accept truncated files (a 100-byte BMP can claim 30 megapixels and "decode"). Only the two
+  // formats of the frame layout get through.
+  if (!is_jpeg(bytes, size) && !is_png(bytes, size)) throw DataError(name, "not a JPEG or PNG file (camera images must be one or the other)");
   if (jpeg == JpegDecoder::libjpeg_turbo && is_jpeg(bytes, size)) {
     std::vector<unsigned char> rgb;
     int64_t h = 0, w = 0;
@@ -97,6 +122,8 @@ Tensor decode_image_bytes(const unsigned char* bytes, size_t size, const std::st
     return hwc_to_chw(rgb.data(), h, w);
   }
   int w = 0, h = 0, channels_in_file = 0;
+  if (stbi_info_from_memory(bytes, int(size), &w, &h, &channels_in_file) && uint64_t(w) * uint64_t(h) > kMaxPixels)
+    throw DataError(name, too_many_pixels(uint64_t(w), uint64_t(h)));
   // Ask for 3 components: stb converts grey / grey+alpha / RGBA to RGB itself.
   std::unique_ptr<unsigned char, void (*)(void*)> pixels(
       stbi_load_from_memory(bytes, int(size), &w, &h, &channels_in_file, 3), stbi_image_free);

@@ -21,7 +21,8 @@ enum class JpegDecoder { stb, libjpeg_turbo };
 // Reads a JPEG or PNG and returns it as RGB.
 //   path: the image file; greyscale and RGBA are converted to RGB (alpha dropped).
 //   returns: u8 [3, H, W], contiguous, channel-major like the fixture's `images_u8`.
-// Throws DataError naming the file when it is missing, unreadable, truncated or not decodable.
+// Throws DataError naming the file when it is missing, unreadable, truncated, neither JPEG nor PNG,
+// over 2^25 pixels (33.5 MP; a corrupt header, before anything is allocated) or not decodable.
 Tensor decode_image(const std::filesystem::path& path, JpegDecoder jpeg = JpegDecoder::stb);
 
 // Same, from bytes already in memory; `name` only labels error messages.

@@ -2,6 +2,9 @@
 
 #include <stb/stb_image.h>
 
+#include <charconv>
+#include <climits>
+#include <cstdio>
 #include <cstring>
 #include <fstream>
 #include <iterator>
@@ -29,10 +32,28 @@ uint32_t crc32_of(const uint8_t* p, size_t n) {
 }
 
 uint64_t rd(const std::vector<uint8_t>& b, size_t at, int bytes, const std::string& name) {
-  if (at + size_t(bytes) > b.size()) throw DataError(name, "truncated zip structure");
+  // Written so that no offset read from the file can overflow the bound (at + bytes could wrap).
+  if (at > b.size() || size_t(bytes) > b.size() - at) throw DataError(name, "truncated zip structure");
   uint64_t v = 0;
   for (int i = bytes - 1; i >= 0; --i) v = (v << 8) | b[at + size_t(i)];
   return v;
+}
+
+// An entry name as messages show it: bytes outside printable ASCII as \xNN (a NUL would end the
+// message early, a newline would split it).
+std::string printable(const std::string& s) {
+  std::string out;
+  for (const char ch : s) {
+    const auto c = static_cast<unsigned char>(ch);
+    if (c >= 0x20 && c < 0x7F) {
+      out += ch;
+    } else {
+      char buf[8];
+      std::snprintf(buf, sizeof buf, "\\x%02X", c);
+      out += buf;
+    }
+  }
+  return out;
 }
 
 NpyEntry parse_npy(const uint8_t* p, size_t n, const std::string& name, const std::string& entry) {
@@ -76,17 +97,26 @@ NpyEntry parse_npy(const uint8_t* p, size_t n, const std::string& name, const st
     size_t end = pos;
     while (end < dims.size() && dims[end] >= '0' && dims[end] <= '9') ++end;
     if (end == pos) throw DataError(where, "malformed shape '" + dims + "'");
-    e.shape.push_back(std::stoll(dims.substr(pos, end - pos)));
+    int64_t d = 0;
+    if (std::from_chars(dims.data() + pos, dims.data() + end, d).ec != std::errc())
+      throw DataError(where, "shape '" + dims + "' has a dimension too large for 64 bits");
+    e.shape.push_back(d);
     pos = end;
   }
-  if (e.descr.size() < 3) throw DataError(where, "unsupported dtype '" + e.descr + "'");
-  const int64_t item = std::stoll(e.descr.substr(2));
+  // descr is <byte order><kind><item size>, e.g. "<f4", "|u1".
+  int64_t item = 0;
+  if (e.descr.size() < 3 || std::from_chars(e.descr.data() + 2, e.descr.data() + e.descr.size(), item).ptr != e.descr.data() + e.descr.size() ||
+      item < 1 || item > 16)
+    throw DataError(where, "unsupported dtype '" + e.descr + "'");
   if (e.descr[0] == '>' && item > 1) throw DataError(where, "big-endian arrays are not supported");
-  int64_t count = 1;
-  for (int64_t d : e.shape) count *= d;
+  // The byte count in 64 bits without overflow: a hostile shape must not wrap around to the data size.
+  uint64_t bytes = uint64_t(item);
+  for (int64_t d : e.shape)
+    if (__builtin_mul_overflow(bytes, uint64_t(d), &bytes))
+      throw DataError(where, "shape " + dims + " of '" + e.descr + "' needs more bytes than 64 bits can count");
   const size_t data_at = hstart + hlen;
-  if (n - data_at != size_t(count * item))
-    throw DataError(where, "data holds " + std::to_string(n - data_at) + " bytes, the shape needs " + std::to_string(count * item));
+  if (uint64_t(n - data_at) != bytes)
+    throw DataError(where, "data holds " + std::to_string(n - data_at) + " bytes, the shape needs " + std::to_string(bytes));
   e.bytes.assign(p + data_at, p + n);
   return e;
 }
@@ -110,7 +140,7 @@ std::map<std::string, NpyEntry> parse_npz_entries(const std::vector<uint8_t>& b,
     const size_t nlen = size_t(rd(b, cd + 28, 2, name)), xlen = size_t(rd(b, cd + 30, 2, name)), clen = size_t(rd(b, cd + 32, 2, name));
     uint64_t local = rd(b, cd + 42, 4, name);
     if (cd + 46 + nlen > b.size()) throw DataError(name, "corrupt central directory");
-    const std::string fname(reinterpret_cast<const char*>(&b[cd + 46]), nlen);
+    const std::string raw_name(reinterpret_cast<const char*>(&b[cd + 46]), nlen), fname = printable(raw_name);
     // zip64 extra (id 1): the 8-byte values of the fields saturated at 0xFFFFFFFF, in order.
     for (size_t x = cd + 46 + nlen; x + 4 <= cd + 46 + nlen + xlen;) {
       const uint64_t id = rd(b, x, 2, name), sz = rd(b, x + 2, 2, name);
@@ -125,11 +155,16 @@ std::map<std::string, NpyEntry> parse_npz_entries(const std::vector<uint8_t>& b,
     cd += 46 + nlen + xlen + clen;
     if (rd(b, size_t(local), 4, name) != 0x04034b50) throw DataError(name, "entry '" + fname + "': bad local header");
     const size_t data = size_t(local) + 30 + size_t(rd(b, size_t(local) + 26, 2, name)) + size_t(rd(b, size_t(local) + 28, 2, name));
-    if (data + csize > b.size()) throw DataError(name, "entry '" + fname + "' is truncated");
+    if (data > b.size() || csize > b.size() - data) throw DataError(name, "entry '" + fname + "' is truncated");
     std::vector<uint8_t> raw;
     if (method == 0) {
       raw.assign(b.begin() + std::ptrdiff_t(data), b.begin() + std::ptrdiff_t(data + csize));
     } else if (method == 8) {
+      // Deflate expands at most 1032:1, so a larger claimed size is a corrupt (or hostile) header:
+      // refusing it saves allocating gigabytes for it. stb's inflater takes int sizes.
+      if (usize > csize * 1032 + 64 || usize > uint64_t(INT32_MAX))
+        throw DataError(name, "entry '" + fname + "' claims " + std::to_string(usize) + " bytes uncompressed from " + std::to_string(csize) +
+                                  " compressed, more than deflate can produce (or than 2 GiB)");
       raw.resize(size_t(usize));
       const int got = stbi_zlib_decode_noheader_buffer(reinterpret_cast<char*>(raw.data()), int(usize),
                                                         reinterpret_cast<const char*>(&b[data]), int(csize));
@@ -138,7 +173,7 @@ std::map<std::string, NpyEntry> parse_npz_entries(const std::vector<uint8_t>& b,
       throw DataError(name, "entry '" + fname + "': unsupported compression method " + std::to_string(method));
     }
     if (crc32_of(raw.data(), raw.size()) != crc) throw DataError(name, "entry '" + fname + "': CRC-32 mismatch");
-    std::string key = fname;
+    std::string key = raw_name;
     if (key.size() > 4 && key.compare(key.size() - 4, 4, ".npy") == 0) key.resize(key.size() - 4);
     out[key] = parse_npy(raw.data(), raw.size(), name, fname);
   }

@@ -1,15 +1,39 @@
 #include "vigt/config.h"
 
+#include <climits>
+#include <cmath>
 #include <fstream>
 #include <nlohmann/json.hpp>
 #include <set>
 #include <sstream>
 #include <stdexcept>
+#include <type_traits>
 
 namespace vigt::model {
 
 namespace {
 using nlohmann::json;
+
+// nlohmann converts a JSON float to an integer with a plain cast: undefined behaviour when out of
+// range ("depth": 1e300) and a silent truncation otherwise ("depth": 2.5). So every number that lands
+// in an integer setting must be a JSON integer that fits in int64.
+template <typename T>
+struct IntegerLeaf : std::bool_constant<std::is_integral_v<T> && !std::is_same_v<T, bool>> {};
+template <typename T>
+struct IntegerLeaf<std::vector<T>> : IntegerLeaf<T> {};
+template <typename T, size_t N>
+struct IntegerLeaf<std::array<T, N>> : IntegerLeaf<T> {};
+
+bool integers_fit(const json& v) {
+  if (v.is_array()) {
+    for (const json& e : v)
+      if (!integers_fit(e)) return false;
+    return true;
+  }
+  if (v.is_number_float()) return false;
+  if (v.is_number_unsigned()) return v.get<uint64_t>() <= uint64_t(INT64_MAX);
+  return true;  // a signed integer, or not a number at all (nlohmann's type error reports that)
+}
 
 struct Reader {
   const json& obj;
@@ -18,8 +42,11 @@ struct Reader {
 
   template <typename T>
   void get(const char* key, T& out) {
+    if (!obj.is_object()) throw std::runtime_error(where + ": must be a JSON object, not a JSON " + obj.type_name());
     used.insert(key);
     if (!obj.contains(key)) return;
+    if constexpr (IntegerLeaf<T>::value)
+      if (!integers_fit(obj.at(key))) throw std::runtime_error(where + "." + key + ": " + obj.at(key).dump() + " is not an integer (or not one that fits in 64 bits)");
     try {
       out = obj.at(key).get<T>();
     } catch (const json::exception& e) {
@@ -42,7 +69,8 @@ ViGTConfig ViGTConfig::from_file(const std::string& path) {
   return from_json_text(ss.str(), path);
 }
 
-ViGTConfig ViGTConfig::from_json_text(const std::string& text, const std::string& source) {
+namespace {
+ViGTConfig parse_config(const std::string& text, const std::string& source) {
   json root;
   try {
     root = json::parse(text);
@@ -115,10 +143,46 @@ ViGTConfig ViGTConfig::from_json_text(const std::string& text, const std::string
   c.validate(source);
   return c;
 }
+}  // namespace
+
+ViGTConfig ViGTConfig::from_json_text(const std::string& text, const std::string& source) {
+  try {
+    // The integer settings outside the Reader-checked sections (see integers_fit); parse_config
+    // parses the text again, which costs nothing next to building a model.
+    const json root = json::parse(text, nullptr, /*allow_exceptions=*/false);
+    if (root.is_object()) {
+      if (root.contains("image_short_side") && !integers_fit(root.at("image_short_side")))
+        throw std::runtime_error(source + ": image_short_side: " + root.at("image_short_side").dump() + " is not an integer that fits in 64 bits");
+      if (root.contains("projector_heads_override") && root.at("projector_heads_override").is_object())
+        for (const auto& [k, v] : root.at("projector_heads_override").items())
+          if (!integers_fit(v)) throw std::runtime_error(source + ": projector_heads_override." + k + ": " + v.dump() + " is not an integer that fits in 64 bits");
+    }
+    return parse_config(text, source);
+  } catch (const json::exception& e) {
+    // A value of the wrong JSON type outside the checked sections (e.g. "name": 3, or
+    // "projector_heads_override": []): nlohmann's message says what, this adds where.
+    throw std::runtime_error(source + ": " + e.what());
+  }
+}
 
 void ViGTConfig::validate(const std::string& source) const {
   auto fail = [&](const std::string& what) { throw std::runtime_error(source + ": " + what); };
   const BackboneConfig& b = backbone;
+  // Sizes first: the divisibility checks below must not divide by zero.
+  for (const auto& [what, v] : {std::pair<const char*, int64_t>{"backbone img_size", b.img_size}, {"backbone patch_size", b.patch_size},
+                                {"backbone embed_dim", b.embed_dim}, {"backbone depth", b.depth}, {"backbone num_heads", b.num_heads},
+                                {"cam2bev_num_layers", cam2bev_num_layers}, {"cam2bev_feature_size", cam2bev_feature_size},
+                                {"cam2bev_bev_shape[0]", cam2bev_bev_shape[0]}, {"cam2bev_bev_shape[1]", cam2bev_bev_shape[1]},
+                                {"dpt_output_channels", dpt_output_channels}, {"dpt_out_channels[0]", dpt_out_channels[0]},
+                                {"dpt_out_channels[1]", dpt_out_channels[1]}, {"dpt_out_channels[2]", dpt_out_channels[2]},
+                                {"dpt_out_channels[3]", dpt_out_channels[3]}, {"dpt_output_shape[0]", dpt_output_shape[0]},
+                                {"dpt_output_shape[1]", dpt_output_shape[1]}, {"implicit_width", implicit_width},
+                                {"implicit_num_blocks", implicit_num_blocks}, {"image_short_side", image_short_side}})
+    if (v <= 0) fail(std::string(what) + " must be positive, not " + std::to_string(v));
+  if (!(b.mlp_ratio > 0 && std::isfinite(b.mlp_ratio))) fail("backbone mlp_ratio must be a positive number");
+  if (!(b.ln_eps > 0 && std::isfinite(b.ln_eps))) fail("backbone ln_eps must be a positive number");
+  for (int i = 0; i < 3; ++i)
+    if (!std::isfinite(roi_min[i]) || !std::isfinite(roi_max[i])) fail("roi_min and roi_max must be finite");
   if (b.embed_dim % b.num_heads) fail("backbone embed_dim must be divisible by num_heads");
   if (b.img_size % b.patch_size) fail("backbone img_size must be a multiple of patch_size");
   if (int64_t(intermediate_layers.size()) != cam2bev_num_layers) fail("intermediate_layers must list cam2bev_num_layers layers");

@@ -1,6 +1,8 @@
 #include "vigt/apps/checkpoint.h"
 
 #include <algorithm>
+#include <charconv>
+#include <cstdlib>
 #include <cstdio>
 #include <stdexcept>
 
@@ -16,6 +18,16 @@ fs::path checkpoint_path(const fs::path& dir, int64_t step) {
   return dir / name;
 }
 
+namespace {
+// 17 significant digits read back as the same double (std::to_string keeps 6 decimals: a resumed
+// run would then compare validation losses against a rounded best and could save another best).
+std::string round_trip(double v) {
+  char buf[32];
+  std::snprintf(buf, sizeof buf, "%.17g", v);
+  return buf;
+}
+}  // namespace
+
 void save_checkpoint(const fs::path& path, const model::ViGT& model, const nn::AdamW& optimizer, const CheckpointMeta& meta) {
   std::vector<std::pair<std::string, Tensor>> tensors;
   for (const auto& [name, t] : model.state_dict()) tensors.emplace_back("model/" + name, t);
@@ -26,7 +38,7 @@ void save_checkpoint(const fs::path& path, const model::ViGT& model, const nn::A
       {"optimizer_steps", std::to_string(meta.optimizer_steps)},
       {"seed", std::to_string(meta.seed)},
       {"bad_steps", std::to_string(meta.bad_steps)},
-      {"best_val_loss", std::to_string(meta.best_val_loss)},
+      {"best_val_loss", round_trip(meta.best_val_loss)},
       {"data", meta.data_spec},
       {"model_config", meta.model_config_json},
       {"train_config", meta.train_config_json},
@@ -43,12 +55,28 @@ CheckpointMeta meta_from(const SafetensorsFile& f) {
     return it->second;
   };
   if (need("format") != "vigt-checkpoint/1") throw std::runtime_error(f.path() + ": unknown checkpoint format " + need("format"));
+  // Whole-string parses (std::stoll would take "12abc", and throw a bare "stoll" on "abc").
+  auto number = [&](const char* key, auto& out) {
+    const std::string& text = need(key);
+    const char* end = text.data() + text.size();
+    const auto r = std::from_chars(text.data(), end, out);
+    if (r.ec != std::errc() || r.ptr != end)
+      throw std::runtime_error(f.path() + ": checkpoint metadata '" + key + "' is \"" + text + "\", not a number");
+  };
   CheckpointMeta m;
-  m.step = std::stoll(need("step"));
-  m.optimizer_steps = std::stoll(need("optimizer_steps"));
-  m.seed = std::stoull(need("seed"));
-  m.bad_steps = std::stoll(need("bad_steps"));
-  m.best_val_loss = std::stod(need("best_val_loss"));
+  number("step", m.step);
+  number("optimizer_steps", m.optimizer_steps);
+  number("seed", m.seed);
+  number("bad_steps", m.bad_steps);
+  {
+    const std::string& text = need("best_val_loss");
+    char* end = nullptr;
+    m.best_val_loss = std::strtod(text.c_str(), &end);
+    if (text.empty() || end != text.c_str() + text.size())
+      throw std::runtime_error(f.path() + ": checkpoint metadata 'best_val_loss' is \"" + text + "\", not a number");
+  }
+  if (m.step < 0 || m.optimizer_steps < 0 || m.bad_steps < 0)
+    throw std::runtime_error(f.path() + ": checkpoint metadata has a negative step count");
   m.data_spec = need("data");
   m.model_config_json = need("model_config");
   m.train_config_json = need("train_config");

@@ -1,10 +1,13 @@
 #include "vigt/apps/train_config.h"
 
+#include <climits>
+#include <cmath>
 #include <fstream>
 #include <nlohmann/json.hpp>
 #include <set>
 #include <sstream>
 #include <stdexcept>
+#include <type_traits>
 
 namespace vigt::apps {
 
@@ -25,6 +28,7 @@ TrainConfig TrainConfig::from_json_text(const std::string& text, const std::stri
   } catch (const json::exception& e) {
     throw std::runtime_error(source + ": not valid JSON: " + e.what());
   }
+  if (!root.is_object()) throw std::runtime_error(source + ": the config must be a JSON object, not a JSON " + std::string(root.type_name()));
   TrainConfig c;
   if (!root.contains("train")) return c;
   const json& t = root["train"];
@@ -33,8 +37,16 @@ TrainConfig TrainConfig::from_json_text(const std::string& text, const std::stri
   auto get = [&](const char* key, auto& out) {
     used.insert(key);
     if (!t.contains(key)) return;
+    using T = std::decay_t<decltype(out)>;
+    // nlohmann casts a JSON float to an integer: undefined beyond int64's range, a silent truncation
+    // within it. Integer settings take JSON integers only.
+    if constexpr (std::is_integral_v<T> && !std::is_same_v<T, bool>) {
+      const json& v = t.at(key);
+      if (v.is_number_float() || (v.is_number_unsigned() && v.get<uint64_t>() > uint64_t(INT64_MAX)))
+        throw std::runtime_error(source + ": train." + key + ": " + v.dump() + " is not an integer (or not one that fits in 64 bits)");
+    }
     try {
-      out = t.at(key).get<std::decay_t<decltype(out)>>();
+      out = t.at(key).get<T>();
     } catch (const json::exception& e) {
       throw std::runtime_error(source + ": train." + key + ": " + e.what());
     }
@@ -68,6 +80,24 @@ TrainConfig TrainConfig::from_json_text(const std::string& text, const std::stri
     if (!used.count(it.key())) throw std::runtime_error(source + ": train: unknown key '" + it.key() + "'");
   if (c.steps < 0 || c.batch_size < 1 || c.grad_accum < 1 || c.lr <= 0 || c.keep_last < 1 || c.warmup_fraction < 0 || c.warmup_fraction > 1)
     throw std::runtime_error(source + ": train: steps >= 0, batch_size >= 1, grad_accum >= 1, lr > 0, keep_last >= 1 and warmup_fraction in [0, 1] are required");
+  // The rest, each named: a zero bin count would divide by zero in the query sampler, a negative
+  // count would allocate a negative size, a beta of 1 would divide by zero in AdamW's bias correction.
+  auto require = [&](bool ok, const char* what) {
+    if (!ok) throw std::runtime_error(source + ": train: " + what);
+  };
+  require(c.queries.positives >= 0 && c.queries.negatives >= 0 && c.queries.positives + c.queries.negatives > 0,
+          "positives and negatives must be >= 0 and not both 0");
+  require(c.queries.bins >= 1, "bins must be >= 1");
+  require(c.queries.tau > 0 && std::isfinite(c.queries.tau), "tau must be a positive number of metres");
+  require(c.queries.symmetric_fraction >= 0 && c.queries.symmetric_fraction <= 1, "symmetric_fraction must be in [0, 1]");
+  require(c.camera_dropout >= 0 && c.camera_dropout <= 1, "camera_dropout must be in [0, 1]");
+  require(c.min_lr >= 0 && c.min_lr <= c.lr, "min_lr must be in [0, lr]");
+  require(c.weight_decay >= 0, "weight_decay must be >= 0");
+  require(c.beta1 >= 0 && c.beta1 < 1 && c.beta2 >= 0 && c.beta2 < 1, "beta1 and beta2 must be in [0, 1)");
+  require(c.eps > 0, "eps must be > 0");
+  require(c.val_every >= 0 && c.val_samples >= 0 && c.checkpoint_every >= 0 && c.max_bad_steps >= 0,
+          "val_every, val_samples, checkpoint_every and max_bad_steps must be >= 0");
+  require(c.peak_gflops > 0, "peak_gflops must be > 0");
   return c;
 }
 
