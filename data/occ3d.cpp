@@ -2,6 +2,7 @@
 
 #include <stb/stb_image.h>
 
+#include <algorithm>
 #include <charconv>
 #include <climits>
 #include <cstdio>
@@ -166,8 +167,12 @@ std::map<std::string, NpyEntry> parse_npz_entries(const std::vector<uint8_t>& b,
         throw DataError(name, "entry '" + fname + "' claims " + std::to_string(usize) + " bytes uncompressed from " + std::to_string(csize) +
                                   " compressed, more than deflate can produce (or than 2 GiB)");
       raw.resize(size_t(usize));
+      // stb's inflater reads ahead a few bytes past the end of a stream, and fails when they are
+      // missing (a short raw deflate stream, with no zlib trailer after it, ends exactly there): it
+      // gets the bytes that follow the entry in the file too (at least the 22-byte end record).
+      const uint64_t avail = std::min<uint64_t>(csize + 16, b.size() - data);
       const int got = stbi_zlib_decode_noheader_buffer(reinterpret_cast<char*>(raw.data()), int(usize),
-                                                        reinterpret_cast<const char*>(&b[data]), int(csize));
+                                                        reinterpret_cast<const char*>(&b[data]), int(avail));
       if (got != int64_t(usize)) throw DataError(name, "entry '" + fname + "': deflate stream is corrupt");
     } else {
       throw DataError(name, "entry '" + fname + "': unsupported compression method " + std::to_string(method));

@@ -16,8 +16,8 @@ build=${BUILD:-build-fuzz}
 out=${OUT:-$build/fuzz-runs}
 for r in "${readers[@]}"; do
   mkdir -p "$out/$r/corpus" "$out/$r/artifacts"
-  # -timeout: an input taking 25 s is a hang (the 2-core dev machine is often loaded 8x); -rss_limit_mb: one taking 2 GiB is a memory bug.
-  nice -n 19 "$build/tests/fuzz/fuzz_$r" -max_total_time="$secs" -timeout=25 -rss_limit_mb=2048 -print_final_stats=1 \
+  # -timeout: an input taking 60 s is a hang (the 2-core dev machine is often loaded 8x, and ASan makes libstb's realloc-heavy inflate slow); -rss_limit_mb: one taking 2 GiB is a memory bug.
+  nice -n 19 "$build/tests/fuzz/fuzz_$r" -max_total_time="$secs" -timeout=60 -rss_limit_mb=2048 -print_final_stats=1 \
     -artifact_prefix="$out/$r/artifacts/" "$out/$r/corpus" "tests/fuzz/corpus/$r" > "$out/$r/log.txt" 2>&1
   code=$?
   execs=$(grep -o 'stat::number_of_executed_units: *[0-9]*' "$out/$r/log.txt" | grep -o '[0-9]*$')

@@ -5,6 +5,7 @@
 
 #include <cstring>
 #include <filesystem>
+#include <iterator>
 #include <fstream>
 #include <string>
 #include <vector>
@@ -162,4 +163,18 @@ TEST_CASE("bad input/checkpoint metadata that is not a number") {
   CHECK(error_of([&] { apps::read_checkpoint_meta(p); }) == p.string() + ": checkpoint metadata 'step' is \"3x\", not a number");
   CHECK(apps::list_checkpoints(dir).empty());  // --resume skips it (and says there is nothing to resume)
   fs::remove_all(dir);
+}
+
+TEST_CASE("good input/a small deflated npz (np.savez_compressed of small arrays) loads") {
+  // stb's inflater read past the end of a short raw deflate stream and failed ("deflate stream is
+  // corrupt"): found by the fuzz seeds, which are such files (Python's zipfile, numpy's layout).
+  std::ifstream in(std::string(VIGT_FUZZ_CORPUS) + "/occ3d/deflated_bool_masks.npz", std::ios::binary);
+  std::vector<uint8_t> bytes((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+  REQUIRE(bytes.size() > 1);
+  bytes.erase(bytes.begin());  // the fuzz target's mode byte (fuzz_occ3d.cpp)
+  const auto arrays = data::parse_npz_entries(bytes, "deflated_bool_masks.npz");
+  REQUIRE(arrays.size() == 3);
+  CHECK(arrays.at("semantics").shape == std::vector<int64_t>{2, 3, 2});
+  CHECK(arrays.at("mask_lidar").descr == "|b1");
+  CHECK(arrays.at("semantics").bytes.at(5) == 5);  // i % 18, as make_seeds.py wrote it
 }
