@@ -128,7 +128,7 @@ TEST_CASE("numerics/learning rate 0 is refused with a clear message") {
   CHECK(message.find("lr > 0") != std::string::npos);
 }
 
-TEST_CASE("numerics/learning rate 1e3: finite numbers or the NaN guard's message; the weights left give finite occupancy") {
+TEST_CASE("numerics/learning rate 1e3: finite numbers or the NaN guard's message, and the weights left give finite occupancy") {
   const fs::path d = fresh_dir("lr1e3");
   nlohmann::json cfg;
   std::ifstream(kConfig) >> cfg;
