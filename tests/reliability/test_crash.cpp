@@ -226,11 +226,9 @@ TEST_CASE("crash/SIGKILL at random moments and mid-checkpoint: every checkpoint 
   CHECK(write_kills >= kWriteKills / 2);
   // The schedule must really have interrupted writes, or the test proves nothing about them.
   CHECK(interrupted_writes >= 3);
-  // The interrupted run's history equals the uninterrupted one: every step's loss, learning rate and
-  // validation loss bit for bit; the gradient norms to 1e-9 relative and the final weights to 1e-5
-  // (a resume at an av2_7 step meets the known last-bits nondeterminism of one gradient, see
-  // test_resume_determinism.cpp: 1 float32 ulp is 6e-8 of one parameter's entries, diluted in the
-  // norm over 573,697 parameters, and AdamW turns it into updates of about lr * 1e-7).
+  // The interrupted run's history equals the uninterrupted one, bit for bit: every step's loss,
+  // learning rate, validation loss and gradient norm, and the final and best weights (the
+  // determinism contract; test_resume_determinism.cpp holds the one place it once broke).
   const auto run_curve = curve(run);
   REQUIRE(run_curve.size() == ref_curve.size());
   for (size_t i = 0; i < run_curve.size(); ++i) {
@@ -249,12 +247,9 @@ TEST_CASE("crash/SIGKILL at random moments and mid-checkpoint: every checkpoint 
   MESSAGE(grad_norms_bit_equal << " of " << gr.size() << " gradient norms bit-equal (worst relative difference " << worst_norm
                                << "); final checkpoint: " << ckpt_differ << " tensors not bit-equal (worst relative L2 " << worst_ckpt
                                << "), best.safetensors: " << best_differ << " (" << worst_best << ")");
-  // Where the known bug strikes, its last-bit differences grow through the later AdamW steps (an
-  // update divides by sqrt(v), so small moments amplify relative noise): far below what a lost,
-  // repeated or reordered step would cause, which changes the losses themselves (checked above).
-  CHECK(worst_norm <= 1e-6);
-  CHECK(worst_ckpt <= 1e-4);
-  CHECK(worst_best <= 1e-4);
+  CHECK(grad_norms_bit_equal == int(gr.size()));
+  CHECK(ckpt_differ == 0);
+  CHECK(best_differ == 0);
   fs::remove_all(root);
 }
 

@@ -44,13 +44,13 @@ TEST_CASE("resume/a step's batch is the same prefetched or made directly") {
 #include "autograd/ops/ops.h"
 #include "vigt/apps/training.h"
 
-// KNOWN BUG (found by the crash test, issue 10; not in this folder's code): two backward passes of
-// the same batch with the same weights in one process give backbone.norm.bias gradients that differ
-// in the last bits (only for rigs with cameras of two sizes, av2_7 here: the final norm runs once
-// per size group and tap). A run resumed at such a step then differs from the uninterrupted one in
-// grad_norm from about the 13th digit (losses stay bit-equal over 8 steps). may_fail keeps it
-// visible in every run without failing CI; remove it once the cause is fixed.
-TEST_CASE("resume/a second backward of the same batch gives the same gradients" * doctest::may_fail()) {
+// Found by the crash test (issue 10) on ab54ec5: two backward passes of the same batch with the
+// same weights gave backbone.norm.bias gradients that differed in the last bits (only for rigs with
+// cameras of two sizes, av2_7 here: the final norm runs once per size group and tap), so a run
+// resumed at such a step drifted from the uninterrupted one. It no longer reproduces since the bias
+// and LayerScale gradients are summed by cpu::column_sums in a fixed row order (de65d1e); the
+// cause on the old path was not pinned down, so this guards it, at 1 and 2 threads alike.
+TEST_CASE("resume/a second backward of the same batch gives the same gradients") {
   const std::string config = std::string(VIGT_CONFIGS_DIR) + "/micro.json";
   const apps::TrainConfig cfg = apps::TrainConfig::from_file(config);
   auto source = apps::open_source("synth:seed=1,scenes=8");
