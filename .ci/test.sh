@@ -8,7 +8,9 @@ bash .ci/install-deps.sh
 jobs=$(nproc)
 if [ "${VIGT_SANITIZE:-OFF}" = "ON" ]; then
   dir=build-sanitize
-  cmake -S . -B "$dir" -G Ninja -DCMAKE_BUILD_TYPE=RelWithDebInfo -DVIGT_SANITIZE=ON -DVIGT_BUILD_BENCH=OFF
+  # No CUDA here: CI has no GPU to run the device kernels, the Release pass already compiles them,
+  # and leaving them out keeps the two passes inside CI's 30 minutes on 2 cores.
+  cmake -S . -B "$dir" -G Ninja -DCMAKE_BUILD_TYPE=RelWithDebInfo -DVIGT_SANITIZE=ON -DVIGT_BUILD_BENCH=OFF -DVIGT_CUDA=OFF
   export ASAN_OPTIONS=detect_leaks=1:abort_on_error=1
   export UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1
 else
