@@ -1,7 +1,9 @@
 #include "data/synth/occupancy.h"
 
 #include <algorithm>
+#include <array>
 #include <cmath>
+#include <vector>
 
 namespace vigt::synth {
 
@@ -15,6 +17,127 @@ double ego_ground_height(const Scene& sc, double x, double y) {
     z += (sc.ground.height(w.x, w.y) - w.z) / R.m[2][2];
   }
   return z;
+}
+
+namespace {
+
+// Two oriented boxes (centre, unit axes as rows, half extents), closed: the separating axis test
+// over the 3 + 3 face normals and the 9 edge cross products, exact.
+bool boxes_overlap(const Vec3& ca, const Vec3 (&ua)[3], const double (&ha)[3], const Vec3& cb, const Vec3 (&ub)[3], const double (&hb)[3]) {
+  double R[3][3], AR[3][3];
+  for (int i = 0; i < 3; ++i)
+    for (int j = 0; j < 3; ++j) R[i][j] = dot(ua[i], ub[j]), AR[i][j] = std::abs(R[i][j]) + 1e-12;
+  const Vec3 d = cb - ca;
+  const double t[3] = {dot(d, ua[0]), dot(d, ua[1]), dot(d, ua[2])};
+  for (int i = 0; i < 3; ++i)
+    if (std::abs(t[i]) > ha[i] + hb[0] * AR[i][0] + hb[1] * AR[i][1] + hb[2] * AR[i][2]) return false;
+  for (int j = 0; j < 3; ++j)
+    if (std::abs(t[0] * R[0][j] + t[1] * R[1][j] + t[2] * R[2][j]) > hb[j] + ha[0] * AR[0][j] + ha[1] * AR[1][j] + ha[2] * AR[2][j])
+      return false;
+  for (int i = 0; i < 3; ++i)
+    for (int j = 0; j < 3; ++j) {
+      const int i1 = (i + 1) % 3, i2 = (i + 2) % 3, j1 = (j + 1) % 3, j2 = (j + 2) % 3;
+      const double ra = ha[i1] * AR[i2][j] + ha[i2] * AR[i1][j], rb = hb[j1] * AR[i][j2] + hb[j2] * AR[i][j1];
+      if (std::abs(t[i2] * R[i1][j] - t[i1] * R[i2][j]) > ra + rb) return false;
+    }
+  return true;
+}
+
+// Distance from the origin to the convex hull of 2-D points (0 when the origin is inside).
+double hull_distance_to_origin(std::vector<std::array<double, 2>> pts) {
+  if (pts.empty()) return INFINITY;
+  std::sort(pts.begin(), pts.end());
+  auto cross = [](const std::array<double, 2>& o, const std::array<double, 2>& a, const std::array<double, 2>& b) {
+    return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0]);
+  };
+  std::vector<std::array<double, 2>> h(2 * pts.size());  // Andrew's monotone chain, counter-clockwise
+  size_t k = 0;
+  for (size_t i = 0; i < pts.size(); ++i) {
+    while (k >= 2 && cross(h[k - 2], h[k - 1], pts[i]) <= 0) --k;
+    h[k++] = pts[i];
+  }
+  for (size_t i = pts.size() - 1, t = k + 1; i-- > 0;) {
+    while (k >= t && cross(h[k - 2], h[k - 1], pts[i]) <= 0) --k;
+    h[k++] = pts[i];
+  }
+  h.resize(k > 1 ? k - 1 : 1);
+  auto seg = [](const std::array<double, 2>& a, const std::array<double, 2>& b) {
+    const double dx = b[0] - a[0], dy = b[1] - a[1], l2 = dx * dx + dy * dy;
+    const double t = l2 > 0 ? std::clamp(-(a[0] * dx + a[1] * dy) / l2, 0.0, 1.0) : 0.0;
+    return std::hypot(a[0] + t * dx, a[1] + t * dy);
+  };
+  if (h.size() == 1) return std::hypot(h[0][0], h[0][1]);
+  bool inside = h.size() >= 3;
+  double best = INFINITY;
+  const std::array<double, 2> origin{0, 0};
+  for (size_t i = 0; i < h.size(); ++i) {
+    const auto& a = h[i];
+    const auto& b = h[(i + 1) % h.size()];
+    inside = inside && cross(a, b, origin) >= 0;
+    best = std::min(best, seg(a, b));
+  }
+  return inside ? 0.0 : best;
+}
+
+// A cylinder (axis `axis` of its local frame, radius half.x, half length along the axis) and a
+// voxel: the voxel clipped to the cylinder's slab |l_axis| <= half length is a convex polytope
+// whose vertices are the voxel corners inside the slab and the voxel edges' crossings of its two
+// planes; seen along the axis, its hull comes within the radius of the axis iff they overlap.
+bool cylinder_overlaps(const Scene& sc, const Primitive& p, const VoxelGridSpec& spec, int ix, int iy, int iz, int axis) {
+  const double h = 0.5 * spec.voxel, r = p.half.x, len = axis == 2 ? p.half.z : p.half.y;
+  const int u = 0, w = axis == 2 ? 1 : 2;  // the two radial local axes
+  const Vec3 c = spec.centre(ix, iy, iz);
+  Vec3 corner[8];
+  for (int k = 0; k < 8; ++k)
+    corner[k] = p.to_local(sc.ego_to_world.apply(c + Vec3{(k & 1) ? h : -h, (k & 2) ? h : -h, (k & 4) ? h : -h}));
+  std::vector<std::array<double, 2>> pts;
+  for (int k = 0; k < 8; ++k)
+    if (std::abs(corner[k][axis]) <= len) pts.push_back({corner[k][u], corner[k][w]});
+  for (int k = 0; k < 8; ++k)
+    for (int bit = 1; bit < 8; bit <<= 1) {
+      if (k & bit) continue;
+      const Vec3 &a = corner[k], &b = corner[k | bit];
+      for (double plane : {-len, len}) {
+        const double da = a[axis] - plane, db = b[axis] - plane;
+        if ((da < 0) == (db < 0) || da == db) continue;
+        const double t = da / (da - db);
+        pts.push_back({a[u] + t * (b[u] - a[u]), a[w] + t * (b[w] - a[w])});
+      }
+    }
+  return hull_distance_to_origin(std::move(pts)) <= r;
+}
+
+}  // namespace
+
+bool voxel_overlaps(const Scene& sc, const Primitive& p, const VoxelGridSpec& spec, int ix, int iy, int iz) {
+  if (p.shape == ShapeKind::box) {
+    const Mat3& E = sc.ego_to_world.R;  // ego axes in the world frame: its columns
+    const Vec3 ua[3] = {{E.m[0][0], E.m[1][0], E.m[2][0]}, {E.m[0][1], E.m[1][1], E.m[2][1]}, {E.m[0][2], E.m[1][2], E.m[2][2]}};
+    const Vec3 ub[3] = {p.dir_to_world({1, 0, 0}), p.dir_to_world({0, 1, 0}), {0, 0, 1}};
+    const double ha[3] = {0.5 * spec.voxel, 0.5 * spec.voxel, 0.5 * spec.voxel}, hb[3] = {p.half.x, p.half.y, p.half.z};
+    return boxes_overlap(sc.ego_to_world.apply(spec.centre(ix, iy, iz)), ua, ha, p.center, ub, hb);
+  }
+  if (p.shape == ShapeKind::cylinder_z) return cylinder_overlaps(sc, p, spec, ix, iy, iz, 2);
+  if (p.shape == ShapeKind::cylinder_y) return cylinder_overlaps(sc, p, spec, ix, iy, iz, 1);
+  // Ellipsoids: alternating projections between the voxel (an ego-frame box: clamp) and the convex solid
+  // (closest_point): the distance |a - b| between the iterates falls to 0 when the two intersect
+  // and to their gap otherwise. Each b = closest_point(a) also gives a supporting plane of the
+  // solid, (x - b).(a - b) <= 0, so the voxel lying wholly beyond it certifies "disjoint".
+  const double h = 0.5 * spec.voxel;
+  const Vec3 c = spec.centre(ix, iy, iz), lo = c - Vec3{h, h, h}, hi = c + Vec3{h, h, h};
+  Vec3 a = c;
+  double d = 0;
+  for (int it = 0; it < 200; ++it) {
+    const Vec3 b = sc.world_to_ego.apply(p.closest_point(sc.ego_to_world.apply(a)));
+    const Vec3 n = a - b;
+    d = norm(n);
+    if (d < 1e-4) return true;  // a point of the voxel within 0.1 mm of the solid
+    if (dot(c - b, n) - h * (std::abs(n.x) + std::abs(n.y) + std::abs(n.z)) > 0) return false;
+    const Vec3 a2{std::clamp(b.x, lo.x, hi.x), std::clamp(b.y, lo.y, hi.y), std::clamp(b.z, lo.z, hi.z)};
+    if (norm(a2 - a) < 1e-9) break;  // stalled: tangent contact
+    a = a2;
+  }
+  return d < 1e-3;
 }
 
 OccupancyGT compute_occupancy(const RayCaster& caster, const Rig& rig, const std::vector<LidarSweep>& sweeps,
@@ -34,8 +157,14 @@ OccupancyGT compute_occupancy(const RayCaster& caster, const Rig& rig, const std
     for (int iy = 0; iy < spec.ny; ++iy) {
       const Vec3 c = spec.centre(ix, iy, 0);
       gt.ground_height[size_t(ix) * size_t(spec.ny) + size_t(iy)] = float(ego_ground_height(sc, c.x, c.y));
-      for (int sub = 0; sub < 4; ++sub) {
-        const double x = c.x + ((sub & 1) ? 0.25 : -0.25) * v, y = c.y + ((sub & 2) ? 0.25 : -0.25) * v;
+      // 3 x 3 surface points per column, its edges and corners included: every layer the surface
+      // crosses inside the column holds one of them (neighbouring points differ by at most a curb,
+      // <= 0.2 m, plus 0.2 m x slope < 0.4 m, so none skips a layer; between them the smooth
+      // surface departs from the points' range by < 1 mm: curvature x 0.2^2 / 8). Not exact at a
+      // kerb: the road's lowest point is on the kerb line, up to crown x 0.4 / width (~5 mm) below
+      // the nearest point.
+      for (int sub = 0; sub < 9; ++sub) {
+        const double x = c.x + (sub % 3 - 1) * 0.5 * v, y = c.y + (sub / 3 - 1) * 0.5 * v;
         const double z = ego_ground_height(sc, x, y);
         const int iz = int(std::floor((z - spec.z0) / v));
         if (iz < 0 || iz >= spec.nz) continue;
@@ -44,8 +173,9 @@ OccupancyGT compute_occupancy(const RayCaster& caster, const Rig& rig, const std
       }
     }
 
-  // --- primitives: 2x2x2 sub-samples per voxel of each primitive's (ego-frame) bounding box
-  const double reach = 0.25 * v * std::sqrt(3.0) + 1e-9;
+  // --- primitives: every voxel of each primitive's (ego-frame) bounding box that the solid
+  // overlaps (voxel_overlaps)
+  const double reach = 0.5 * v * std::sqrt(3.0) + 1e-9;  // centre to corner
   for (const Primitive& p : sc.primitives) {
     Vec3 lo, hi;
     p.world_bounds(lo, hi);
@@ -61,16 +191,11 @@ OccupancyGT compute_occupancy(const RayCaster& caster, const Rig& rig, const std
     for (int ix = x0; ix <= x1; ++ix)
       for (int iy = y0; iy <= y1; ++iy)
         for (int iz = z0; iz <= z1; ++iz) {
+          // Boxes and cylinders: a centre farther outside than the voxel's half diagonal decides
+          // the voxel at once (same answer, most of the bounding box).
           const Vec3 c = spec.centre(ix, iy, iz);
-          // Boxes and cylinders: decide whole voxels from the centre when it is deeper than the
-          // sub-samples' reach (voxel/4 * sqrt(3)) inside or outside; same answer, ~10x fewer tests.
-          const int quick = p.classify(sc.ego_to_world.apply(c), reach);
-          bool inside = quick > 0;
-          for (int k = 0; k < 8 && !inside && quick == 0; ++k) {
-            const Vec3 e{c.x + ((k & 1) ? 0.25 : -0.25) * v, c.y + ((k & 2) ? 0.25 : -0.25) * v, c.z + ((k & 4) ? 0.25 : -0.25) * v};
-            inside = p.contains(sc.ego_to_world.apply(e));
-          }
-          if (inside) gt.semantics[size_t(spec.index(ix, iy, iz))] = p.semantic;
+          if (p.classify(sc.ego_to_world.apply(c), reach) < 0) continue;
+          if (voxel_overlaps(sc, p, spec, ix, iy, iz)) gt.semantics[size_t(spec.index(ix, iy, iz))] = p.semantic;
         }
   }
 

@@ -8,11 +8,15 @@
 //                centre -> voxel centre up to and including the first occupied one)
 //   ground_height float32 [200][200]: ego-frame z of the ground surface at each column centre
 //
-// Rules decided here (docs/synthetic-data.md): a primitive occupies a voxel when any of its
-// 2x2x2 sub-sample points (voxel centre +- voxel/4) lies inside it; the ground occupies only the
-// voxels containing the surface height at one of 2x2 sub-columns (Occ3D labels the surface layer,
-// not solid earth), with the sub-column's class (road / sidewalk / terrain); primitives are
-// written after the ground, in scene order, so a car voxel that also holds road says car.
+// Rules decided here (docs/synthetic-data.md), Occ3D's convention: a voxel is occupied when the
+// scene's surface passes through it (Occ3D labels every voxel holding a LiDAR / mesh point), so
+// every LiDAR return lies in an occupied voxel. A primitive (a solid) occupies each voxel it
+// overlaps, exactly (voxel_overlaps; interiors of solids are occupied too); the ground occupies
+// only the voxels its surface crosses in the column (Occ3D labels the surface layer, not solid
+// earth), with the class (road / sidewalk / terrain) of the surface point found in each;
+// primitives are written after the ground, in scene order, so a car voxel that also holds road
+// says car. (An earlier rule, "one of 2x2x2 sub-samples at centre +- voxel/4 inside", left 6-14 %
+// of all returns in voxels labelled free: thin poles and slivers of cars.)
 #include <algorithm>
 #include <cmath>
 #include <cstdint>
@@ -45,6 +49,9 @@ struct OccupancyGT {
 //   sweeps: the simulated sweeps (sensor frame) whose non-ego returns build mask_lidar.
 OccupancyGT compute_occupancy(const RayCaster& caster, const Rig& rig, const std::vector<LidarSweep>& sweeps,
                               const VoxelGridSpec& spec = {});
+
+// True when the solid primitive and voxel (ix, iy, iz) (closed boxes) share a point, to 0.1 mm.
+bool voxel_overlaps(const Scene& scene, const Primitive& primitive, const VoxelGridSpec& spec, int ix, int iy, int iz);
 
 // Ego-frame z of the ground surface on the vertical ego line through (x, y), metres.
 double ego_ground_height(const Scene& scene, double x, double y);

@@ -49,6 +49,48 @@ int Primitive::classify(const Vec3& p, double m) const {
   return 0;
 }
 
+Vec3 Primitive::closest_point(const Vec3& p) const {
+  const Vec3 l = to_local(p);
+  Vec3 q = l;
+  switch (shape) {
+    case ShapeKind::box:
+      q = {std::clamp(l.x, -half.x, half.x), std::clamp(l.y, -half.y, half.y), std::clamp(l.z, -half.z, half.z)};
+      break;
+    case ShapeKind::cylinder_z: {
+      const double r = std::hypot(l.x, l.y), s = r > half.x ? half.x / r : 1.0;
+      q = {l.x * s, l.y * s, std::clamp(l.z, -half.z, half.z)};
+      break;
+    }
+    case ShapeKind::cylinder_y: {
+      const double r = std::hypot(l.x, l.z), s = r > half.x ? half.x / r : 1.0;
+      q = {l.x * s, std::clamp(l.y, -half.y, half.y), l.z * s};
+      break;
+    }
+    case ShapeKind::ellipsoid: {
+      const double A[3] = {half.x * half.x, half.y * half.y, half.z * half.z}, y[3] = {l.x, l.y, l.z};
+      if (y[0] * y[0] / A[0] + y[1] * y[1] / A[1] + y[2] * y[2] / A[2] <= 1.0) break;
+      // Outside: q_i = A_i y_i / (A_i + t) with t >= 0 the root of f(t) = sum A_i y_i^2 / (A_i + t)^2 - 1.
+      // f is convex and decreasing on t >= 0 with f(0) > 0, so Newton from t = 0 rises
+      // monotonically to the root without overshooting.
+      double t = 0;
+      for (int it = 0; it < 100; ++it) {
+        double f = -1, df = 0;
+        for (int i = 0; i < 3; ++i) {
+          const double d = A[i] + t, w = A[i] * y[i] * y[i] / (d * d);
+          f += w, df -= 2 * w / d;
+        }
+        const double step = -f / df;
+        t += step;
+        if (step <= 1e-14 * (1 + t)) break;
+      }
+      q = {A[0] * y[0] / (A[0] + t), A[1] * y[1] / (A[1] + t), A[2] * y[2] / (A[2] + t)};
+      break;
+    }
+  }
+  if (q.x == l.x && q.y == l.y && q.z == l.z) return p;  // inside: exactly itself, no round trip
+  return center + dir_to_world(q);
+}
+
 void Primitive::world_bounds(Vec3& lo, Vec3& hi) const {
   // Local half extents of the bounding box in the primitive frame, then rotated about z.
   double ex = half.x, ey = half.y, ez = half.z;

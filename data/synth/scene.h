@@ -62,6 +62,10 @@ struct Primitive {
   // +1 when every point within `margin` of world_point is inside, -1 when every such point is
   // outside, 0 when undecided (near the surface, or an ellipsoid: not classified).
   int classify(const Vec3& world_point, double margin) const;
+  // The point of the solid primitive nearest to world_point (world frame); world_point itself
+  // when it is inside. Exact for boxes and cylinders; ellipsoids by Newton on the Lagrange
+  // multiplier (converges monotonically, to ~1e-12 m).
+  Vec3 closest_point(const Vec3& world_point) const;
   // Axis-aligned bounds in the world frame.
   void world_bounds(Vec3& lo, Vec3& hi) const;
 };

@@ -60,6 +60,49 @@ TEST_CASE("synth/raycast/primitives_analytic") {
   CHECK(!ell.contains({2.1, 0, 5}));
 }
 
+TEST_CASE("synth/geometry/closest_point") {
+  // Analytic cases per shape, then the defining property on a lattice: the returned point is in
+  // the (closed) solid and no lattice point inside the solid is nearer.
+  Primitive box, cyl, wheel, ell;
+  box.shape = ShapeKind::box, box.center = {10, 0, 1}, box.half = {1, 2, 1};
+  box.cos_yaw = std::cos(0.3), box.sin_yaw = std::sin(0.3);
+  cyl.shape = ShapeKind::cylinder_z, cyl.center = {0, 5, 2}, cyl.half = {0.5, 0.5, 2};
+  wheel.shape = ShapeKind::cylinder_y, wheel.center = {3, 0, 0.3}, wheel.half = {0.3, 0.1, 0.3};
+  ell.shape = ShapeKind::ellipsoid, ell.center = {0, 0, 5}, ell.half = {2, 1, 3};
+  ell.cos_yaw = std::cos(1.1), ell.sin_yaw = std::sin(1.1);
+  CHECK(norm(cyl.closest_point({0, 7, 2}) - Vec3{0, 5.5, 2}) < 1e-12);
+  CHECK(norm(cyl.closest_point({0, 7, 10}) - Vec3{0, 5.5, 4}) < 1e-12);  // the cap's rim
+  CHECK(norm(box.closest_point({10, 0, 1.5}) - Vec3{10, 0, 1.5}) == 0.0);  // inside: itself
+  const Vec3 e_axis = ell.center + ell.dir_to_world({5, 0, 0});
+  CHECK(norm(ell.closest_point(e_axis) - (ell.center + ell.dir_to_world({2, 0, 0}))) < 1e-9);
+  for (const Primitive* p : {&box, &cyl, &wheel, &ell}) {
+    Vec3 lo, hi;
+    p->world_bounds(lo, hi);
+    int outside = 0;
+    for (int k = 0; k < 40; ++k) {
+      const Vec3 q{lo.x - 1 + (hi.x - lo.x + 2) * ((k * 7) % 40) / 39.0, lo.y - 1 + (hi.y - lo.y + 2) * ((k * 13) % 40) / 39.0,
+                   lo.z - 1 + (hi.z - lo.z + 2) * ((k * 29) % 40) / 39.0};
+      const Vec3 c = p->closest_point(q);
+      // In the solid, up to rounding: nudged 1e-9 towards the centre it is contained.
+      CHECK(p->contains(c + (p->center - c) * 1e-9));
+      if (p->contains(q)) {
+        CHECK(norm(c - q) == 0.0);
+        continue;
+      }
+      ++outside;
+      double best = 1e9;
+      for (int a = 0; a <= 20; ++a)
+        for (int b = 0; b <= 20; ++b)
+          for (int e = 0; e <= 20; ++e) {
+            const Vec3 r{lo.x + (hi.x - lo.x) * a / 20.0, lo.y + (hi.y - lo.y) * b / 20.0, lo.z + (hi.z - lo.z) * e / 20.0};
+            if (p->contains(r)) best = std::min(best, norm(r - q));
+          }
+      CHECK(norm(c - q) <= best + 1e-9);
+    }
+    CHECK(outside > 10);
+  }
+}
+
 TEST_CASE("synth/raycast/ground_hits_lie_on_the_height_field") {
   // Rays from sensor height downwards in all directions: the hit must satisfy z = h(x, y)
   // (bisection to < 0.1 mm) except on a kerb face, where z lies between the two levels. And the

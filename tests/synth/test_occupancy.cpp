@@ -58,7 +58,6 @@ TEST_CASE("synth/occupancy/semantics") {
     const Vec3 e = s.scene->world_to_ego.apply(p.center);
     const int ix = voxel_of(e.x, v.x0, v.voxel), iy = voxel_of(e.y, v.y0, v.voxel), iz = voxel_of(e.z, v.z0, v.voxel);
     if (ix < 0 || iy < 0 || iz < 0 || ix >= v.nx || iy >= v.ny || iz >= v.nz) continue;
-    if (std::min({p.half.x, p.half.y, p.half.z}) < 0.2) continue;  // thinner than a voxel: may skip the centre's sub-samples
     const uint8_t got = g.semantics[size_t(v.index(ix, iy, iz))];
     // A later primitive may overlap (a car body and its wheels): the label is then another one of
     // the same object class, never free.
@@ -108,8 +107,8 @@ TEST_CASE("synth/occupancy/mask_lidar_covers_returns") {
       if (ix < 1 || iy < 1 || iz < 1 || ix >= v.nx - 1 || iy >= v.ny - 1 || iz >= v.nz - 1) continue;
       ++inside;
       masked += g.mask_lidar[size_t(v.index(ix, iy, iz))];
-      // The return lies on a surface: an occupied voxel within one voxel of it (sub-sampling and
-      // 2 cm range noise can put the point just outside the voxels the rasterizer marked).
+      // The return lies on a surface: an occupied voxel within one voxel of it (2 cm range noise
+      // can put the point just outside the surface's voxels; the noise-free test is below).
       bool near = false;
       for (int dx = -1; dx <= 1 && !near; ++dx)
         for (int dy = -1; dy <= 1 && !near; ++dy)
@@ -124,6 +123,84 @@ TEST_CASE("synth/occupancy/mask_lidar_covers_returns") {
   for (size_t k = 0; k < g.mask_lidar.size(); ++k) observed += g.mask_lidar[k], observed_free += g.mask_lidar[k] && g.semantics[k] == label::free;
   CHECK(observed_free > observed / 2);
   CHECK(observed < int64_t(g.mask_lidar.size()) / 2);
+}
+
+TEST_CASE("synth/occupancy/every_return_lies_in_an_occupied_voxel") {
+  // Occ3D's convention: a voxel holding a LiDAR point is occupied. Each return is re-cast without
+  // range noise (its direction is exact up to float rounding), and its voxel must be labelled;
+  // the old rule (2x2x2 sub-samples) left 6-14 % of all returns in free voxels.
+  const SynthSample& s = val_sample(4);
+  const OccupancyGT& g = *s.gt;
+  const VoxelGridSpec& v = g.spec;
+  int64_t inside = 0, in_free = 0, objects = 0;
+  for (const LidarSweep& sw : s.sweeps)
+    for (int64_t i = 0; i < sw.size(); ++i) {
+      if (sw.ego_hit[size_t(i)]) continue;
+      const float* q = &sw.points[size_t(5 * i)];
+      const Vec3 o = sw.model.lidar_to_ego.t;
+      const Vec3 d = normalized(sw.model.lidar_to_ego.apply({q[0], q[1], q[2]}) - o);
+      const Hit h = s.caster->intersect(s.scene->ego_to_world.apply(o), s.scene->ego_to_world.rotate(d), sw.model.max_range + 1);
+      REQUIRE(h.kind != HitKind::none);
+      const Vec3 p = o + d * h.t;
+      const int ix = voxel_of(p.x, v.x0, v.voxel), iy = voxel_of(p.y, v.y0, v.voxel), iz = voxel_of(p.z, v.z0, v.voxel);
+      if (ix < 0 || iy < 0 || iz < 0 || ix >= v.nx || iy >= v.ny || iz >= v.nz) continue;
+      ++inside, objects += h.kind == HitKind::primitive;
+      if (g.semantics[size_t(v.index(ix, iy, iz))] == label::free) {
+        ++in_free;
+        // Ground points may miss by the kerb approximation of the ground layer (occupancy.cpp:
+        // the road's lowest point lies on the kerb line, <= ~1 cm from a sampled height), so a
+        // ground point in a free voxel must sit within 1 cm of a layer face.
+        const double f = (p.z - v.z0) / v.voxel;
+        CHECK(h.kind == HitKind::ground);
+        CHECK(std::min(f - std::floor(f), std::ceil(f) - f) * v.voxel < 0.01);
+      }
+    }
+  REQUIRE(inside > 5000);
+  REQUIRE(objects > 1000);
+  MESSAGE(in_free << " of " << inside << " noise-free returns in free voxels");
+  CHECK(in_free <= inside / 10000);
+}
+
+TEST_CASE("synth/occupancy/voxel_overlap_is_exact") {
+  // voxel_overlaps against brute force on the primitives of a real scene: every voxel with one
+  // of 9^3 lattice points (faces included) inside the solid must overlap it, and every voxel said
+  // to overlap must have a point within the lattice's reach of the solid (half its diagonal
+  // spacing: 0.05 m / 2 * sqrt(3)); so the test is exact to 4.4 cm either way, at every shape.
+  const SynthSample& s = val_sample(4);
+  const Scene& sc = *s.scene;
+  const VoxelGridSpec v;
+  int64_t tested = 0, overlapping = 0, per_shape[4] = {0, 0, 0, 0};
+  for (size_t pi = 0; pi < sc.primitives.size(); ++pi) {
+    const Primitive& p = sc.primitives[pi];
+    const Vec3 c = sc.world_to_ego.apply(p.center);
+    const int cx = voxel_of(c.x, v.x0, v.voxel), cy = voxel_of(c.y, v.y0, v.voxel), cz = std::clamp(voxel_of(c.z, v.z0, v.voxel), 0, v.nz - 1);
+    if (cx < 8 || cy < 8 || cx >= v.nx - 8 || cy >= v.ny - 8) continue;
+    // The voxels along a line through the centre, out past the primitive's extent.
+    for (int k = -8; k <= 8; ++k) {
+      const int ix = cx + k, iy = cy + k / 2, iz = std::clamp(cz + k / 4, 0, v.nz - 1);
+      const bool got = voxel_overlaps(sc, p, v, ix, iy, iz);
+      const Vec3 lo = v.centre(ix, iy, iz) - Vec3{0.2, 0.2, 0.2};
+      bool any_inside = false;
+      double nearest = 1e9;
+      for (int a = 0; a < 9; ++a)
+        for (int b = 0; b < 9; ++b)
+          for (int e = 0; e < 9; ++e) {
+            const Vec3 w = sc.ego_to_world.apply(lo + Vec3{a * 0.05, b * 0.05, e * 0.05});
+            any_inside = any_inside || p.contains(w);
+            nearest = std::min(nearest, norm(p.closest_point(w) - w));
+          }
+      CAPTURE(pi);
+      CAPTURE(k);
+      CAPTURE(int(p.shape));
+      CAPTURE(nearest);
+      if (any_inside) CHECK(got);
+      if (got) CHECK(nearest <= 0.025 * std::sqrt(3.0) + 1e-9);
+      ++tested, overlapping += got, ++per_shape[int(p.shape)];
+    }
+  }
+  MESSAGE(tested << " voxels tested, " << overlapping << " overlapping");
+  CHECK(overlapping > tested / 10);
+  for (int k = 0; k < 4; ++k) CHECK(per_shape[k] > 0);  // boxes, both cylinders, ellipsoids
 }
 
 TEST_CASE("synth/occupancy/mask_camera_follows_rig_coverage") {
