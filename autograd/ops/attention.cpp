@@ -39,8 +39,10 @@ void check_attention_inputs(const Tensor& q, const Tensor& k, const Tensor& v, c
 
 Tensor attention(const Tensor& q, const Tensor& k, const Tensor& v, const Tensor& key_padding_mask, std::optional<double> scale) {
   ops_detail::check_attention_inputs(q, k, v, key_padding_mask);
-  // The fused kernel covers every CPU float case (any strides, masks, Lq != Lk, D != Dv).
-  if (q.device() == Device::cpu && (q.dtype() == DType::f32 || q.dtype() == DType::f64))
+  // The fused kernel covers every CPU float case (any strides, masks, Lq != Lk, D != Dv), and on CUDA
+  // head dims up to 128 (kernels/cuda/attention.h).
+  const bool f = q.dtype() == DType::f32 || q.dtype() == DType::f64;
+  if (f && (q.device() == Device::cpu || (q.device() == Device::cuda && q.size(3) <= 128 && v.size(3) <= 128)))
     return attention_fused(q, k, v, key_padding_mask, scale);
   return attention_composed(q, k, v, key_padding_mask, scale);
 }

@@ -1,7 +1,7 @@
 #pragma once
 // Scaled dot-product attention composed from differentiable ops (matmul, mul, where, softmax).
 // attention() runs the fused flash-style kernel (autograd/ops/attention_fused.h) for f32/f64 CPU
-// tensors and the composed definition otherwise; attention_composed() is that definition, kept plain
+// tensors and f32/f64 CUDA tensors with head dims <= 128, and the composed definition otherwise; attention_composed() is that definition, kept plain
 // as the oracle the fused kernels are tested against.
 #include <optional>
 

@@ -1,7 +1,8 @@
 #pragma once
-// Fused scaled dot-product attention on the CPU: one op, one Node, the flash-style kernels of
-// kernels/cpu/flash_attention.h (tiles over keys, online softmax, LSE saved; the backward recomputes
-// the probabilities from the LSE). attention() dispatches here for f32/f64 CPU tensors.
+// Fused scaled dot-product attention: one op, one Node, the flash-style kernels of
+// kernels/cpu/flash_attention.h and, for CUDA tensors, kernels/cuda/attention.h (tiles over keys,
+// online softmax, LSE saved; the backward recomputes the probabilities from the LSE). attention()
+// dispatches here for f32/f64 CPU tensors and f32/f64 CUDA tensors with head dims <= 128.
 #include <optional>
 
 #include "tensor/tensor.h"
@@ -10,7 +11,7 @@ namespace vigt {
 
 // out = softmax(q k^T * scale + mask) v: the contract of attention() (autograd/ops/attention.h),
 // including zero output and zero gradients for queries whose every key is padding.
-//   q [B, H, Lq, D], k [B, H, Lk, D], v [B, H, Lk, Dv]: f32 or f64 CPU tensors, any batch/head/row
+//   q [B, H, Lq, D], k [B, H, Lk, D], v [B, H, Lk, Dv]: f32 or f64, CPU or CUDA (D, Dv <= 128), any batch/head/row
 //     strides (packed-QKV views are read in place); an input whose last dim is not contiguous is
 //     copied once.
 //   key_padding_mask: undefined, or u8 [B, Lk] (any strides), nonzero = padding.
@@ -28,7 +29,7 @@ Tensor attention_fused(const Tensor& q, const Tensor& k, const Tensor& v, const 
 // heads side by side in [B, N, H * D] (the layout the output projection reads), and the backward writes
 // dq, dk, dv into one [B, N, 3 H D] gradient (three interleaved blocks that together cover it) instead of
 // three select_backward scatters into zeroed [3, B, H, N, D] buffers that are then summed and copied.
-//   qkv [B, N, 3 * H * D], f32/f64 CPU, any batch/row strides (last dim copied once if not contiguous);
+//   qkv [B, N, 3 * H * D], f32/f64 CPU or CUDA (D <= 128), any batch/row strides (last dim copied once if not contiguous);
 //   heads: H, dividing the last dim by 3; key_padding_mask: undefined or u8 [B, N]; scale: default 1/sqrt(D).
 Tensor attention_qkv(const Tensor& qkv, int64_t heads, const Tensor& key_padding_mask = Tensor(),
                      std::optional<double> scale = std::nullopt);
