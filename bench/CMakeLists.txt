@@ -65,4 +65,5 @@ endif()
 # CUDA GEMM against cuBLAS (kernels/cuda/gemm.h); needs the CUDA headers, so a CUDA build only.
 if(VIGT_HAVE_CUDA)
   vigt_bench(bench_cuda_gemm SOURCES bench_cuda_gemm.cpp DEPS vigt_kernels_cuda)
+  vigt_bench(bench_cuda_attention SOURCES bench_cuda_attention.cpp DEPS vigt_autograd vigt_kernels_cuda)
 endif()
