@@ -6,6 +6,9 @@
 // two layer norms (1296 rows x 384) at ~1 element per ns, 4.5 % of the training step, while the row is
 // 1.5 KiB in L1. Here a row is 24 vectors; sums are kept in double (two 8-lane halves per vector, as the
 // portable code sums in double), so accuracy is the same and only the summation order differs.
+// GCC 12 false positive: the cast and reduce intrinsics start from _mm512_undefined_* (initialised with
+// itself), which GCC reports as maybe-uninitialized once inlined; silenced for this file only.
+#pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
 #include <immintrin.h>
 
 #include <algorithm>
