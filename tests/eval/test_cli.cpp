@@ -45,7 +45,8 @@ TEST_CASE("cli/vigt-eval writes the metrics JSON per rig family and overall") {
   REQUIRE(std::system(cmd.c_str()) == 0);
   nlohmann::json j;
   std::ifstream(js) >> j;
-  for (const char* key : {"absrel", "chamfer", "f1", "iou", "f1_nonground", "iou_nonground", "absrel_object", "chamfer_object"}) {
+  for (const char* key : {"absrel", "chamfer", "f1", "iou", "f1_nonground", "iou_nonground", "absrel_object", "chamfer_object",
+                          "absrel_visible", "chamfer_visible", "visible_fraction"}) {
     CAPTURE(key);
     REQUIRE(j.contains(key));
     CHECK(j[key].contains("overall"));
@@ -54,6 +55,10 @@ TEST_CASE("cli/vigt-eval writes the metrics JSON per rig family and overall") {
   CHECK(j["f1"]["overall"].is_number());
   CHECK(j["frames"]["overall"].get<double>() == 5);  // of 8 scenes: 4, 5, 6 val; 3, 7 held out (waymo5)
   CHECK(j["absrel"].contains("waymo5"));
+  CHECK(j["absrel_visible"]["overall"].is_number());
+  CHECK(j["absrel_visible"].contains("waymo5"));
+  // waymo5 has no rear camera: fewer of its returns are camera-visible than nuscenes6's (all round).
+  CHECK(j["visible_fraction"]["waymo5"].get<double>() < j["visible_fraction"]["nuscenes6"].get<double>());
   CHECK(j.contains("drop_cameras"));
   std::ifstream t(root() / "eval.txt");
   const std::string text((std::istreambuf_iterator<char>(t)), std::istreambuf_iterator<char>());

@@ -33,7 +33,7 @@ Scene scene(int64_t index) {
 
 }  // namespace
 
-TEST_CASE("metrics/oracle: ground-truth voxels give F1 = IoU = 1 and the surface oracle AbsRel <= 0.02") {
+TEST_CASE("metrics/oracle: ground-truth voxels give F1 = IoU = 1, and the surface-oracle depth") {
   for (int64_t index : {1, 6}) {  // two rig families (index % 4), a val and a train scene
     const Scene s = scene(index);
     CAPTURE(s.info.name);
@@ -55,14 +55,20 @@ TEST_CASE("metrics/oracle: ground-truth voxels give F1 = IoU = 1 and the surface
     CHECK(mv.voxels_nonground.f1() == 1.0);
     CHECK(mv.voxels_nonground.iou() == 1.0);
 
-    // Depth: the surface oracle (objects as eroded voxels, ground as its surface). What remains is
-    // the GT's own quantisation: the bulk of rays is within the 0.05 m step plus +-0.2 m of voxel
-    // face, but a few percent meet voxel-inflated thin structures (poles, foliage, object edges: a
-    // voxel is occupied when any of its 8 sub-samples is inside) before their return, or return from
-    // structures thinner than the sub-sample spacing that no voxel holds. Those outliers alone push
-    // the all-ray mean to 0.025-0.031 (measured on these scenes), so the 0.02 bound of issue 6 is
-    // checked on the 95% of rays the voxel GT describes (trimmed mean), and the all-ray mean
-    // against 0.035.
+    // Depth: the surface oracle (objects as eroded voxels, ground as its surface). Issue 6 asks
+    // AbsRel <= 0.02 over all valid rays; that is NOT met, and this test does not claim it. Measured
+    // (docs/evaluation.md, seed 11 scenes 0-15, 2048 rays each): all-ray AbsRel 0.013-0.043, mean
+    // 0.025 (these two scenes 0.025 and 0.024); no erosion does better (0.029 at 0.1 m, 0.030 at
+    // 0.2 m). Where it goes, per ray: the bulk (relative error < 0.05, ~95 % of the rays: the
+    // 0.05 m step, 2 cm range noise, +-0.2 m faces) gives ~0.007; rays passing within 0.2 m of
+    // an object before their return (7 % of them) that the oracle's voxel-resolution boundary
+    // stops early give ~0.013; rays through one-voxel structures the erosion thinned, ~0.004. The
+    // GT voxels cannot tell such a grazing ray from one that hits: even an unbiased +-0.2 m
+    // boundary would cost an estimated ~0.011 (0.0055 on the grazing rays, as much again on rays
+    // hitting within 0.2 m of a silhouette), so ~0.018 is about the floor for any oracle built from
+    // 0.4 m voxels, and the eroded-voxel oracle here is not that ideal boundary. What the
+    // GT does determine is checked: the median (<= 0.01) and the best 95 % of the rays (<= 0.02),
+    // and the all-ray mean against 0.03 (the measured 0.025 plus the spread between scenes).
     eval::OracleOptions surf;
     surf.mode = eval::OracleOptions::Mode::surface;
     apps::EvalOptions dopt = opt;
@@ -78,12 +84,18 @@ TEST_CASE("metrics/oracle: ground-truth voxels give F1 = IoU = 1 and the surface
     for (size_t r = 0; r < keep; ++r) trimmed += rel[r] / double(keep);
     CHECK(trimmed <= 0.02);
     CHECK(rel[rel.size() / 2] <= 0.01);  // median
-    CHECK(md.absrel <= 0.035);
+    CHECK(md.absrel <= 0.03);
+    // Mask b: most returns of these all-round rigs are camera-visible, with the same quality.
+    CHECK(md.visible_rays > md.rays / 2);
+    CHECK(md.visible_rays <= md.rays);
+    CHECK(md.absrel_visible <= 0.03);
     CHECK(md.chamfer.chamfer < 0.3);
     CHECK(md.mean_opacity > 0.95);
     MESSAGE("trimmed-95% AbsRel " << trimmed << ", median " << rel[rel.size() / 2]);
     MESSAGE(s.info.name << " (" << s.info.family << "): surface oracle AbsRel " << md.absrel << ", CD " << md.chamfer.chamfer
-                        << " m, object rays " << md.object_rays << " AbsRel " << md.absrel_object << "; voxel oracle AbsRel " << mv.absrel
+                        << " m, object rays " << md.object_rays << " AbsRel " << md.absrel_object << ", camera-visible rays "
+                        << md.visible_rays << " AbsRel " << md.absrel_visible << " CD " << md.chamfer_visible.chamfer
+                        << "; voxel oracle AbsRel " << mv.absrel
                         << " (ground-layer quantisation)");
   }
 }

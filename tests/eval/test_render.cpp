@@ -105,7 +105,7 @@ TEST_CASE("render/results do not depend on the batch size") {
   // (the work differs: a smaller round wastes fewer samples past an early stop)
 }
 
-TEST_CASE("render/log-space compositing survives extreme logits; the ego box is transparent") {
+TEST_CASE("render/log-space compositing survives extreme logits, and the ego box is transparent") {
   // logit +-1e4: sigmoid saturates; the log-space weights stay finite (no 1 - alpha cancellation).
   const LogitField wall = [](const float* p, int64_t n, float* l) {
     for (int64_t i = 0; i < n; ++i) l[i] = p[3 * i] >= 5.0f ? 1e4f : -1e4f;

@@ -27,7 +27,7 @@ std::vector<int64_t> select_rays(const data::Frame& frame, const EvalOptions& op
   for (int64_t i = 0; i < n; ++i) {
     bool inside = true;
     for (int a = 0; a < 3; ++a) inside = inside && p[3 * i + a] > opt.rays.roi.min[size_t(a)] && p[3 * i + a] < opt.rays.roi.max[size_t(a)];
-    if (!inside) continue;
+    if (!inside || opt.rays.ego_box.contains(p[3 * i], p[3 * i + 1])) continue;
     const double dx = p[3 * i] - o[3 * i], dy = p[3 * i + 1] - o[3 * i + 1], dz = p[3 * i + 2] - o[3 * i + 2];
     if (std::sqrt(dx * dx + dy * dy + dz * dz) < std::max(opt.min_range, 1e-6)) continue;
     valid.push_back(i);
@@ -36,6 +36,30 @@ std::vector<int64_t> select_rays(const data::Frame& frame, const EvalOptions& op
   std::vector<int64_t> out(size_t(opt.max_rays));
   for (int64_t k = 0; k < opt.max_rays; ++k) out[size_t(k)] = valid[size_t(k * int64_t(valid.size()) / opt.max_rays)];
   return out;
+}
+
+std::vector<uint8_t> camera_visible(const data::Frame& frame, const float* pts, int64_t n) {
+  std::vector<uint8_t> vis(size_t(std::max<int64_t>(n, 0)), 0);
+  for (const data::CameraView& cam : frame.cameras) {
+    if (!cam.ego_to_cam.defined() || !cam.intrinsics.defined())
+      throw std::invalid_argument(frame.dir.string() + ": camera " + cam.channel + " has no calibration for the visibility mask");
+    if (cam.ego_to_cam.numel() != 16 || cam.intrinsics.numel() != 9 || cam.ego_to_cam.dtype() != DType::f64 || cam.intrinsics.dtype() != DType::f64)
+      throw std::invalid_argument(frame.dir.string() + ": camera " + cam.channel + ": ego_to_cam must be f64 [4, 4] and intrinsics f64 [3, 3]");
+    const Tensor T = contiguous_copy(cam.ego_to_cam), K = contiguous_copy(cam.intrinsics);
+    const double* t = T.data<double>();
+    const double* k = K.data<double>();
+    for (int64_t i = 0; i < n; ++i) {
+      if (vis[size_t(i)]) continue;
+      const double x = pts[3 * i], y = pts[3 * i + 1], z = pts[3 * i + 2];
+      const double cx = t[0] * x + t[1] * y + t[2] * z + t[3];
+      const double cy = t[4] * x + t[5] * y + t[6] * z + t[7];
+      const double cz = t[8] * x + t[9] * y + t[10] * z + t[11];
+      if (!(cz > 1e-6)) continue;
+      const double u = (k[0] * cx + k[1] * cy) / cz + k[2], v = k[4] * cy / cz + k[5];
+      vis[size_t(i)] = u >= 0 && v >= 0 && u < double(cam.width) && v < double(cam.height);
+    }
+  }
+  return vis;
 }
 
 std::vector<uint8_t> voxel_score_mask(const data::Occ3DLabels& gt, const eval::VoxelGrid& g, const eval::EgoBoxZero& ego) {
@@ -108,6 +132,22 @@ FrameMetrics evaluate_frame(const eval::LogitField& field, const data::Frame& fr
   m.object_rays = int64_t(od.size());
   m.absrel_object = eval::abs_rel(od.data(), orr.data(), m.object_rays, opt.min_range);
   m.chamfer_object = eval::chamfer_distance(op.data(), m.object_rays, og.data(), m.object_rays);
+  // Mask b: the same metrics on the rays whose GT return a camera sees (both clouds restricted to
+  // those rays, as for the object rays).
+  {
+    const std::vector<uint8_t> vis = camera_visible(frame, gt_pts.data(), n);
+    std::vector<float> vp, vg, vd, vr;
+    for (int64_t r = 0; r < n; ++r)
+      if (vis[size_t(r)]) {
+        vp.insert(vp.end(), pred_pts.begin() + 3 * r, pred_pts.begin() + 3 * r + 3);
+        vg.insert(vg.end(), gt_pts.begin() + 3 * r, gt_pts.begin() + 3 * r + 3);
+        vd.push_back(rr.depth[size_t(r)]);
+        vr.push_back(gt_range[size_t(r)]);
+      }
+    m.visible_rays = int64_t(vd.size());
+    m.absrel_visible = eval::abs_rel(vd.data(), vr.data(), m.visible_rays, opt.min_range);
+    m.chamfer_visible = eval::chamfer_distance(vp.data(), m.visible_rays, vg.data(), m.visible_rays);
+  }
   std::vector<uint8_t> pred;
   if (gt && opt.voxels_enabled) {
     const std::vector<uint8_t> mask = voxel_score_mask(*gt, grid, opt.voxels.ego_box);
@@ -219,6 +259,9 @@ void Aggregate::add(const FrameMetrics& m) {
   completeness.add(m.chamfer.completeness);
   absrel_object.add(m.absrel_object);
   chamfer_object.add(m.chamfer_object.chamfer);
+  absrel_visible.add(m.absrel_visible);
+  chamfer_visible.add(m.chamfer_visible.chamfer);
+  if (m.rays > 0) visible_fraction.add(double(m.visible_rays) / double(m.rays));
   opacity.add(m.mean_opacity);
   if (m.has_voxels) {
     ++voxel_frames;
@@ -260,7 +303,8 @@ std::string format_tables(const EvalReport& r, const std::string& method) {
   for (const auto& f : r.families) cols.push_back({f, &r.by_family.at(f)});
   cols.push_back({"overall", &r.overall});
   const size_t mw = std::max<size_t>(12, method.size() + 2);
-  os << "Table 2 (pointmap estimation): AbsRel and CD (m) along LiDAR rays, per rig family\n";
+  os << "Table 2 (pointmap estimation): AbsRel and CD (m) along LiDAR rays, per rig family\n"
+     << "(all in-ROI rays; objects: returns >= 0.6 m above the ground; cam-visible: returns inside a camera image)\n";
   os << pad("Method", mw);
   for (const auto& c : cols) os << " | " << pad(c.first, 17);
   os << "\n" << pad("", mw);
@@ -269,6 +313,8 @@ std::string format_tables(const EvalReport& r, const std::string& method) {
   for (const auto& c : cols) os << " | " << rpad(num(c.second->absrel.mean(), 3), 6) << "  " << rpad(num(c.second->chamfer.mean(), 3), 7) << "  ";
   os << "\n" << pad("  objects", mw);
   for (const auto& c : cols) os << " | " << rpad(num(c.second->absrel_object.mean(), 3), 6) << "  " << rpad(num(c.second->chamfer_object.mean(), 3), 7) << "  ";
+  os << "\n" << pad("  cam-visible", mw);
+  for (const auto& c : cols) os << " | " << rpad(num(c.second->absrel_visible.mean(), 3), 6) << "  " << rpad(num(c.second->chamfer_visible.mean(), 3), 7) << "  ";
   os << "\n" << pad("  frames", mw);
   for (const auto& c : cols) os << " | " << pad(std::to_string(c.second->frames), 17);
   os << "\n\nTable 1 (binary occupancy inside mask_camera): per-frame mean F1 / IoU (pooled in brackets)\n";
@@ -313,6 +359,9 @@ std::string report_json(const EvalReport& r, bool include_frames) {
   put("chamfer_object", [](const Aggregate& a) { return a.chamfer_object.mean(); });
   put("absrel_nonground", [](const Aggregate& a) { return a.absrel_object.mean(); });   // alias: object rays
   put("chamfer_nonground", [](const Aggregate& a) { return a.chamfer_object.mean(); }); // alias: object rays
+  put("absrel_visible", [](const Aggregate& a) { return a.absrel_visible.mean(); });
+  put("chamfer_visible", [](const Aggregate& a) { return a.chamfer_visible.mean(); });
+  put("visible_fraction", [](const Aggregate& a) { return a.visible_fraction.mean(); });
   put("mean_opacity", [](const Aggregate& a) { return a.opacity.mean(); });
   put("frames", [](const Aggregate& a) { return double(a.frames); });
   if (include_frames) {
@@ -321,6 +370,8 @@ std::string report_json(const EvalReport& r, bool include_frames) {
       rows.push_back({{"name", m.info.name}, {"family", m.info.family}, {"split", m.info.split}, {"rays", m.rays},
                       {"object_rays", m.object_rays}, {"absrel", jnum(m.absrel)}, {"chamfer", jnum(m.chamfer.chamfer)},
                       {"absrel_object", jnum(m.absrel_object)}, {"chamfer_object", jnum(m.chamfer_object.chamfer)},
+                      {"visible_rays", m.visible_rays}, {"absrel_visible", jnum(m.absrel_visible)},
+                      {"chamfer_visible", jnum(m.chamfer_visible.chamfer)},
                       {"f1", m.has_voxels ? jnum(m.voxels.f1()) : nullptr}, {"iou", m.has_voxels ? jnum(m.voxels.iou()) : nullptr},
                       {"f1_nonground", m.has_voxels ? jnum(m.voxels_nonground.f1()) : nullptr},
                       {"iou_nonground", m.has_voxels ? jnum(m.voxels_nonground.iou()) : nullptr},

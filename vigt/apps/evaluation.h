@@ -32,6 +32,10 @@ struct FrameMetrics {
   int64_t rays = 0, object_rays = 0;
   double absrel = eval::kNaN, absrel_object = eval::kNaN;
   eval::ChamferResult chamfer, chamfer_object;
+  // Mask b of domain.md 2.1: the scored rays whose GT return projects into >= 1 camera image.
+  int64_t visible_rays = 0;
+  double absrel_visible = eval::kNaN;
+  eval::ChamferResult chamfer_visible;
   double mean_opacity = eval::kNaN;  // health: mean accumulated opacity of the scored rays
   bool has_voxels = false;
   eval::VoxelCounts voxels, voxels_nonground;  // inside mask_camera (minus the ego box)
@@ -46,9 +50,17 @@ struct FrameOutputs {
   std::vector<uint8_t> predicted_voxels;          // [200*200*16] (empty without GT or voxels off)
 };
 
-// The scored rays of a frame: GT points strictly inside the ROI with range >= min_range, evenly
-// subsampled to max_rays. Returns their indices into frame.points.
+// The scored rays of a frame (domain.md 2.1, mask a): GT points strictly inside the ROI, outside
+// the ego box (options.rays.ego_box; load_frame drops those already, but a frame loaded without
+// that filter must score the same rays) and with range >= min_range, evenly subsampled to
+// max_rays. Returns their indices into frame.points.
 std::vector<int64_t> select_rays(const data::Frame& frame, const EvalOptions& options);
+
+// Mask b of domain.md 2.1: 1 where the ego-frame point points[i] (f32 [n, 3]) projects into at
+// least one of the frame's camera images (ego_to_cam, then the intrinsics; in front of the camera,
+// z > 1e-6 m, and inside [0, width) x [0, height) in pixels, pixel centres at i + 0.5). No
+// occlusion test: the pixel-aligned baselines are sampled wherever a LiDAR point projects.
+std::vector<uint8_t> camera_visible(const data::Frame& frame, const float* points, int64_t n);
 
 // The scored voxel set: mask_camera minus voxels whose centre lies in the ego box (the release zeroes
 // the ego box, so no model can predict them; the car itself is not scene geometry).
@@ -83,6 +95,7 @@ class EvalSource {
 struct Aggregate {
   int64_t frames = 0, voxel_frames = 0;
   eval::RunningMean absrel, chamfer, accuracy, completeness, absrel_object, chamfer_object, opacity;
+  eval::RunningMean absrel_visible, chamfer_visible, visible_fraction;
   eval::RunningMean f1, iou, f1_nonground, iou_nonground;
   eval::VoxelCounts pooled, pooled_nonground;
   void add(const FrameMetrics& m);
@@ -99,7 +112,8 @@ struct EvalReport {
 // The paper's Table 2 (AbsRel and CD per rig family) and Table 1 (F1, IoU) as text.
 std::string format_tables(const EvalReport& report, const std::string& method);
 // JSON: {"absrel": {"overall": x, "<family>": y, ...}, "chamfer": ..., "f1", "iou", "f1_nonground",
-// "iou_nonground", "absrel_object", "chamfer_object", pooled variants, counts, per-frame rows}.
+// "iou_nonground", "absrel_object", "chamfer_object", "absrel_visible", "chamfer_visible",
+// "visible_fraction", pooled variants, counts, per-frame rows}.
 std::string report_json(const EvalReport& report, bool include_frames);
 
 // Loads weights (a vigt-train checkpoint, a folder of them: newest, or official-key safetensors)

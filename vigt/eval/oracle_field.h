@@ -18,12 +18,16 @@ struct OracleOptions {
   //          centres). Occ3D labels the whole 0.4 m surface layer, so a grazing LiDAR ray would enter
   //          a ground voxel up to 0.2 m / slope early (AbsRel ~0.1 at 2 m sensor height); with the
   //          surface the depth error is the voxel quantisation of objects only. Object voxels are
-  //          eroded by `erode` (default voxel/4): the synthetic GT marks a voxel occupied when one of
-  //          its sub-samples at +-voxel/4 from the centre is inside an object, so along an axis the
-  //          surface lies in (face - voxel/4, face + 3 voxel/4]; the eroded face (face + voxel/4)
-  //          is then unbiased, within +-voxel/2 of it, instead of 0.1 m early on average.
+  //          eroded by `erode`: the GT marks every voxel the surface passes through (Occ3D's
+  //          convention), so along an axis the surface lies anywhere in the outer voxel, (face,
+  //          face + voxel]. Eroding by voxel/2 is unbiased on the faces of thick objects but
+  //          deletes one-voxel structures (poles, trunks: their rays then fly on to the background);
+  //          voxel/4 keeps them but stops rays 0.1 m early on average. The default 0.15 m (3/8
+  //          voxel) is the best of the three, measured (docs/evaluation.md: AbsRel 0.025 vs 0.029
+  //          at 0.1 m and 0.030 at 0.2 m, seed 11 scenes 0-15): a choice made on this data for
+  //          this diagnostic, not a property of the metric.
   enum class Mode { voxels, surface } mode = Mode::voxels;
-  double erode = 0.1;   // metres (surface mode only)
+  double erode = 0.15;  // metres (surface mode only)
   float logit = 30.0f;  // +logit inside, -logit outside: alpha = 1 - 9e-14, so a hit stops the ray at once
 };
 
