@@ -26,6 +26,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstring>
 
 #include "kernels/cuda/attention_internal.cuh"
 #include "kernels/cuda/launch.cuh"
@@ -103,8 +104,10 @@ __device__ __forceinline__ void mma(float (&c)[4], const uint32_t (&a)[4], uint3
 }
 
 __device__ __forceinline__ uint32_t pack_bf16(float lo, float hi) {
-  const __nv_bfloat162 h = __floats2bfloat162_rn(lo, hi);
-  return *reinterpret_cast<const uint32_t*>(&h);
+  const __nv_bfloat162 h = __floats2bfloat162_rn(lo, hi);  // .x (lo) in the low half
+  uint32_t r;
+  memcpy(&r, &h, 4);
+  return r;
 }
 
 // The A fragment of k16 step kk from accumulators c[2 kk], c[2 kk + 1] (columns 16 kk .. 16 kk + 15).

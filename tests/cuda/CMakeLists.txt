@@ -5,6 +5,26 @@ vigt_test(test_cuda SOURCES test_cuda_runtime.cpp test_cuda_tensor.cpp DEPS vigt
 vigt_test(test_cuda_ops SOURCES test_cuda_ops_large.cpp ${VIGT_TESTS_DIR}/ops/op_harness.cpp DEPS vigt_autograd LABELS cuda)
 # The fused attention (kernels/cuda/attention.h, a plain C++ header: built everywhere, skipping without a GPU).
 vigt_test(test_cuda_attention SOURCES test_cuda_attention.cpp DEPS vigt_autograd vigt_kernels_cuda LABELS cuda)
+# The same kernels' source run on the CPU under an emulation of the CUDA features they use
+# (tests/cuda/emulate): their logic is checked where no GPU exists. Needs the CUDA headers (cuda_bf16.h).
+if(VIGT_HAVE_CUDA)
+  find_package(Python3 COMPONENTS Interpreter)
+  find_package(Threads REQUIRED)
+  if(Python3_FOUND)
+    set(emu_gen ${CMAKE_CURRENT_BINARY_DIR}/attention_emulated)
+    set(emu_kdir ${PROJECT_SOURCE_DIR}/kernels/cuda)
+    add_custom_command(
+      OUTPUT ${emu_gen}/attention.cpp ${emu_gen}/attention_mma.cpp ${emu_gen}/attention.h ${emu_gen}/attention_internal.cuh
+      COMMAND ${Python3_EXECUTABLE} ${CMAKE_CURRENT_SOURCE_DIR}/emulate/transform.py ${emu_kdir} ${emu_gen}
+      DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/emulate/transform.py ${emu_kdir}/attention.cu ${emu_kdir}/attention_mma.cu
+              ${emu_kdir}/attention.h ${emu_kdir}/attention_internal.cuh
+      COMMENT "kernels/cuda/attention* -> host emulation sources")
+    vigt_test(test_cuda_attention_emulated SOURCES test_cuda_attention_emulated.cpp ${emu_gen}/attention.cpp ${emu_gen}/attention_mma.cpp
+              DEPS vigt_autograd Threads::Threads LABELS cuda_emulated)
+    target_include_directories(test_cuda_attention_emulated PRIVATE ${emu_gen} ${CUDAToolkit_INCLUDE_DIRS})
+    target_compile_options(test_cuda_attention_emulated PRIVATE -Wno-unknown-pragmas)  # #pragma unroll
+  endif()
+endif()
 # The GEMM test needs the CUDA headers, so only a CUDA build has it (kernels/cuda/gemm.h).
 if(VIGT_HAVE_CUDA)
   vigt_test(test_cuda_gemm SOURCES test_cuda_gemm.cpp DEPS vigt_kernels_cuda LABELS cuda)
