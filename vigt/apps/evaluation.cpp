@@ -304,7 +304,7 @@ std::string format_tables(const EvalReport& r, const std::string& method) {
   cols.push_back({"overall", &r.overall});
   const size_t mw = std::max<size_t>(12, method.size() + 2);
   os << "Table 2 (pointmap estimation): AbsRel and CD (m) along LiDAR rays, per rig family\n"
-     << "(all in-ROI rays; objects: returns >= 0.6 m above the ground; cam-visible: returns inside a camera image)\n";
+     << "(all in-ROI rays; objects: returns >= 0.6 m above the ground; visible: returns inside a camera image)\n";
   os << pad("Method", mw);
   for (const auto& c : cols) os << " | " << pad(c.first, 17);
   os << "\n" << pad("", mw);
@@ -313,7 +313,7 @@ std::string format_tables(const EvalReport& r, const std::string& method) {
   for (const auto& c : cols) os << " | " << rpad(num(c.second->absrel.mean(), 3), 6) << "  " << rpad(num(c.second->chamfer.mean(), 3), 7) << "  ";
   os << "\n" << pad("  objects", mw);
   for (const auto& c : cols) os << " | " << rpad(num(c.second->absrel_object.mean(), 3), 6) << "  " << rpad(num(c.second->chamfer_object.mean(), 3), 7) << "  ";
-  os << "\n" << pad("  cam-visible", mw);
+  os << "\n" << pad("  visible", mw);
   for (const auto& c : cols) os << " | " << rpad(num(c.second->absrel_visible.mean(), 3), 6) << "  " << rpad(num(c.second->chamfer_visible.mean(), 3), 7) << "  ";
   os << "\n" << pad("  frames", mw);
   for (const auto& c : cols) os << " | " << pad(std::to_string(c.second->frames), 17);
