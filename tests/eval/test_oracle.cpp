@@ -58,17 +58,17 @@ TEST_CASE("metrics/oracle: ground-truth voxels give F1 = IoU = 1, and the surfac
     // Depth: the surface oracle (objects as eroded voxels, ground as its surface). Issue 6 asks
     // AbsRel <= 0.02 over all valid rays; that is NOT met, and this test does not claim it. Measured
     // (docs/evaluation.md, seed 11 scenes 0-15, 2048 rays each): all-ray AbsRel 0.013-0.043, mean
-    // 0.025 (these two scenes 0.025 and 0.024); no erosion does better (0.029 at 0.1 m, 0.030 at
-    // 0.2 m). Where it goes, per ray: the bulk (relative error < 0.05, ~95 % of the rays: the
-    // 0.05 m step, 2 cm range noise, +-0.2 m faces) gives ~0.007; rays passing within 0.2 m of
-    // an object before their return (7 % of them) that the oracle's voxel-resolution boundary
-    // stops early give ~0.013; rays through one-voxel structures the erosion thinned, ~0.004. The
-    // GT voxels cannot tell such a grazing ray from one that hits: even an unbiased +-0.2 m
-    // boundary would cost an estimated ~0.011 (0.0055 on the grazing rays, as much again on rays
-    // hitting within 0.2 m of a silhouette), so ~0.018 is about the floor for any oracle built from
-    // 0.4 m voxels, and the eroded-voxel oracle here is not that ideal boundary. What the
-    // GT does determine is checked: the median (<= 0.01) and the best 95 % of the rays (<= 0.02),
-    // and the all-ray mean against 0.03 (the measured 0.025 plus the spread between scenes).
+    // 0.025 (these two scenes 0.025 and 0.024); erosions of 0.1 m and 0.2 m do worse (0.029,
+    // 0.030). Where it goes, per ray: the bulk (relative error < 0.05, ~95 % of the rays: the
+    // 0.05 m step, 2 cm range noise, +-0.2 m faces) gives ~0.007; rays passing near an object
+    // before their return that the oracle's voxel-resolution boundary stops early give ~0.013; rays the erosion lets through (poles, trunks thinned; facades just
+    // under the ceiling), ~0.004. Per frame 7.2 % of the rays pass within 0.2 m of an object
+    // (cost 0.30 if stopped there) and 9.0 % hit one within 0.2 m of its silhouette (cost 0.71 if
+    // missed): 0.086 if all were misjudged, so 0.02 allows fewer than 15 % of them wrong, which
+    // needs edges placed to within ~0.12 m; the labels place them within their 0.4 m voxel
+    // (+-0.2 m, a quarter of those rays wrong: ~0.029 estimated). What the GT does determine is
+    // checked: the median (<= 0.01) and the best 95 % of the rays (<= 0.02), and the all-ray mean
+    // against 0.03 (the measured 0.025 plus the spread between scenes).
     eval::OracleOptions surf;
     surf.mode = eval::OracleOptions::Mode::surface;
     apps::EvalOptions dopt = opt;
