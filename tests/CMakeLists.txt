@@ -15,6 +15,9 @@ function(vigt_test name)
   target_compile_definitions(${name} PRIVATE VIGT_SHARED_DEFAULT="${VIGT_SHARED_DIR}")
   target_include_directories(${name} PRIVATE ${VIGT_TESTS_DIR} ${CMAKE_CURRENT_SOURCE_DIR})
   vigt_target_warnings(${name})
+  # Test code is checking code: -O1 compiles it ~1.7x faster than -O3 (the tests were 40 % of CI's
+  # build), and the work it checks runs in the optimized libraries.
+  target_compile_options(${name} PRIVATE $<$<CONFIG:Release>:-O1>)
   set(props)
   if(ARG_LABELS)
     set(props PROPERTIES LABELS "${ARG_LABELS}")
