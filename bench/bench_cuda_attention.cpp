@@ -4,7 +4,8 @@
 // (1, 16, 1024, 1878, 64) (projector cross-attention).
 //
 // Names: fused/<variant>/<dtype>/<fwd|fwdbwd>/<shape>  the kernels called directly (variant simt or mma;
-//          dtype f32 = exact f32 FMA, bf16 = bf16 in and out, f32 accumulation);
+//          dtype f32 = exact f32 FMA, bf16 = bf16 in and out, tf32 = f32 in and out, operands rounded
+//          to TF32 on the tensor cores; f32 accumulation throughout);
 //        op_fused/f32/fwdbwd/<shape>                   attention_fused + backward() through autograd;
 //        composed/f32/fwdbwd/<shape>                   attention_composed + backward() through autograd.
 // Timing: CUDA events around one forward (+ backward) per iteration, kWarmup untimed runs first; run with
@@ -141,7 +142,7 @@ int register_all() {
         AttentionVariant v;
       };
       for (const V& v : {V{"simt/f32", DType::f32, AttentionVariant::simt}, V{"simt/bf16", DType::bf16, AttentionVariant::simt},
-                         V{"mma/bf16", DType::bf16, AttentionVariant::mma}}) {
+                         V{"mma/bf16", DType::bf16, AttentionVariant::mma}, V{"mma/tf32", DType::f32, AttentionVariant::mma}}) {
         const std::string name = std::string("fused/") + v.name + "/" + pass + "/" + s.name();
         benchmark::RegisterBenchmark(name.c_str(), [=](benchmark::State& st) { fused(st, s, v.t, v.v, bwd); })
             ->UseManualTime()

@@ -226,7 +226,7 @@ size_t simt_dkdv_smem(int rq, int rk, int nc, int d, int dv) {
 }
 
 template <typename T, typename A, int RQ, int RK, int NC>
-__global__ void __launch_bounds__(kThreads) simt_dkdv_kernel(Problem<T, A> p, Grad<T> g, const A* di) {
+__global__ void __launch_bounds__(kThreads, 1) simt_dkdv_kernel(Problem<T, A> p, Grad<T> g, const A* di) {
   constexpr int BQ = 16 * RQ, BK = 16 * RK, LDW = 16 * NC + 1, LDT = BQ + 1;
   extern __shared__ __align__(16) unsigned char smem_raw[];
   const int d = int(p.d), dv = int(p.dv), ldk = odd_ld(d), ldv = odd_ld(dv);
@@ -349,7 +349,7 @@ size_t simt_dq_smem(int rq, int rk, int nc, int d, int dv) {
 }
 
 template <typename T, typename A, int RQ, int RK, int NC>
-__global__ void __launch_bounds__(kThreads) simt_dq_kernel(Problem<T, A> p, Grad<T> g, const A* di) {
+__global__ void __launch_bounds__(kThreads, 1) simt_dq_kernel(Problem<T, A> p, Grad<T> g, const A* di) {
   constexpr int BQ = 16 * RQ, BK = 16 * RK, LDW = 16 * NC + 1, LDS = BK + 1;
   extern __shared__ __align__(16) unsigned char smem_raw[];
   const int d = int(p.d), dv = int(p.dv), ldq = odd_ld(d), ldo = odd_ld(dv), ldv = odd_ld(dv);
@@ -534,6 +534,10 @@ void dispatch_simt_backward(const AttentionGradParams& g, void* di) {
   }
 }
 
+// The automatic variant takes the tensor cores for bf16 only: f32 stays exact (TF32 rounds the inputs
+// to 10 mantissa bits, ~5e-4 relative), so f32 results match the CPU's; TF32 is asked for by name.
+bool automatic_mma(const AttentionParams& p) { return p.dtype == DType::bf16 && attention_detail::mma_supports(p); }
+
 template <typename T>
 void row_dot(const AttentionGradParams& g, void* di) {
   using A = typename AccOf<T>::type;
@@ -564,8 +568,8 @@ void attention_forward(const AttentionParams& p, AttentionVariant v) {
   validate(p);
   if (p.batch * p.heads * p.lq == 0) return;
   if (v == AttentionVariant::mma && !attention_detail::mma_supports(p))
-    fail("the mma variant needs bf16 with d == dv in {64, 128} and 16-byte aligned rows");
-  if (v == AttentionVariant::mma || (v == AttentionVariant::automatic && attention_detail::mma_supports(p)))
+    fail("the mma variant needs bf16 or f32 with d == dv in {64, 128} and 16-byte aligned rows");
+  if (v == AttentionVariant::mma || (v == AttentionVariant::automatic && automatic_mma(p)))
     return attention_detail::mma_forward(p);
   switch (p.dtype) {
     case DType::f32: return dispatch_simt_forward<float>(p);
@@ -583,7 +587,7 @@ void attention_backward(const AttentionGradParams& g, AttentionVariant v) {
   if ((rows > 0 && !g.d_q) || (p.batch * p.heads * p.lk > 0 && (!g.d_k || !g.d_v))) fail("d_q, d_k and d_v must be given");
   const bool mma_ok = attention_detail::mma_supports(p) && attention_detail::mma_grad_aligned(g);
   if (v == AttentionVariant::mma && !mma_ok)
-    fail("the mma variant needs bf16 with d == dv in {64, 128} and 16-byte aligned rows (gradients too)");
+    fail("the mma variant needs bf16 or f32 with d == dv in {64, 128} and 16-byte aligned rows (gradients too)");
   // D = rowsum(dO * O): [B, H, Lq] in the accumulation type, from the caching pool.
   const DType acc = p.dtype == DType::f64 ? DType::f64 : DType::f32;
   Tensor di = empty({std::max<int64_t>(rows, 1)}, acc, Device::cuda);
@@ -594,7 +598,7 @@ void attention_backward(const AttentionGradParams& g, AttentionVariant v) {
       default: row_dot<__nv_bfloat16>(g, di.raw_data()); break;
     }
   }
-  if (v == AttentionVariant::mma || (v == AttentionVariant::automatic && mma_ok))
+  if (v == AttentionVariant::mma || (v == AttentionVariant::automatic && mma_ok && automatic_mma(p)))
     return attention_detail::mma_backward(g, static_cast<float*>(di.raw_data()));
   switch (p.dtype) {
     case DType::f32: return dispatch_simt_backward<float>(g, di.raw_data());

@@ -44,9 +44,10 @@
 //   simt   CUDA-core FMA in the accumulation type (exact f32 / f64 arithmetic, bf16 widened to f32),
 //          any head dims up to 128 (d and dv independent); 16x16 threads, each a 4x4 (f32) or 2x2 (f64)
 //          register tile of every score block.
-//   mma    BF16 tensor cores (mma.sync m16n8k16, f32 accumulators) for bf16 with d == dv in {64, 128},
-//          16-byte aligned rows; f32 softmax, f32 LSE.
-//   automatic: mma when it applies, else simt.
+//   mma    tensor cores (mma.sync, f32 accumulators, f32 softmax and LSE) for d == dv in {64, 128} and
+//          16-byte aligned rows: bf16 inputs on m16n8k16; f32 inputs rounded to TF32 (10 mantissa bits,
+//          round to nearest) on m16n8k8, i.e. "TF32 mode": faster than simt, ~5e-4 relative error.
+//   automatic: mma for bf16 when it applies, else simt (f32 stays exact unless mma is asked for).
 #include <cstdint>
 
 #include "tensor/dtype.h"

@@ -1,6 +1,6 @@
 // The CUDA fused attention (kernels/cuda/attention.h) against the composed definition
 // (attention_composed, run on the CPU in f64 with autograd) on random data:
-//  - every variant (simt in f32, f64, bf16; mma in bf16) forward and backward, with masks (including a
+//  - every variant (simt in f32, f64, bf16; mma in bf16 and TF32) forward and backward, with masks (including a
 //    fully padded batch), Lq != Lk, D != Dv, head dims 8..128, lengths straddling the tiles, and the
 //    three layouts the model uses: contiguous [B, H, L, D], [B, L, H, D] views (the projections'
 //    layout) and q, k, v as views of one packed [B, N, 3 H D] QKV projection, with the gradients written
@@ -198,23 +198,29 @@ double rel_error(const Tensor& a, const Tensor& b) {
 //    2^-9 = 2e-3 each), and the mma kernels also round P and dS to bf16 before their second products
 //    (another 2^-9 per term, averaging out over the sums): 1e-2 forward, 2e-2 gradients (the range the
 //    device notes give for bf16 operands).
+//  TF32 (f32 through the mma variant): every operand rounded to 10 mantissa bits (2^-11 = 4.9e-4
+//    relative), P and dS too; the outputs stay f32: the bf16 argument with a quarter of the unit
+//    roundoff and no final rounding: 3e-3 forward, 6e-3 gradients.
 struct Bounds {
   double fwd, grad;
 };
-Bounds bounds(DType t) {
+Bounds bounds(DType t, AttentionVariant v) {
   if (t == DType::f64) return {1e-12, 1e-11};
   if (t == DType::bf16) return {1e-2, 2e-2};
+  if (v == AttentionVariant::mma) return {3e-3, 6e-3};
   return {2e-5, 1e-4};
 }
 
 // What kernels/cuda/attention.h promises the mma variant runs.
-bool mma_expected(const Problem& p, DType t) { return t == DType::bf16 && p.D == p.Dv && (p.D == 64 || p.D == 128); }
+bool mma_expected(const Problem& p, DType t) {
+  return (t == DType::bf16 || t == DType::f32) && p.D == p.Dv && (p.D == 64 || p.D == 128);
+}
 
 void check_against_reference(const Problem& p, DType dtype, AttentionVariant variant) {
   const Inputs in = make_inputs(p, dtype, 1234 + uint64_t(p.Lq * 7 + p.Lk));
   const Result ref = reference(in);
   const Result got = run_device(p, in, dtype, variant);
-  const Bounds bd = bounds(dtype);
+  const Bounds bd = bounds(dtype, variant);
   const std::string tag = p.name + " [" + dtype_name(dtype) + ", " + cuda::attention_variant_name(variant) + "]";
   CAPTURE(tag);
   CHECK(rel_error(got.out, ref.out) <= bd.fwd);
@@ -239,20 +245,22 @@ TEST_CASE("cuda/attention simt kernels match the composed definition (f32, f64, 
     for (DType t : {DType::f32, DType::f64, DType::bf16}) check_against_reference(p, t, AttentionVariant::simt);
 }
 
-TEST_CASE("cuda/attention mma kernels (bf16 tensor cores) match the composed definition") {
+TEST_CASE("cuda/attention mma kernels (bf16 and TF32 tensor cores) match the composed definition") {
   if (!have_gpu()) return;
   int ran = 0;
-  for (const Problem& p : problems()) {
-    cuda::AttentionParams a;
-    a.dtype = DType::bf16, a.d = p.D, a.dv = p.Dv;
-    CAPTURE(p.name);
-    CHECK(cuda::attention_supports(a, AttentionVariant::mma) == mma_expected(p, DType::bf16));
-    if (!mma_expected(p, DType::bf16)) continue;
-    check_against_reference(p, DType::bf16, AttentionVariant::mma);
-    check_against_reference(p, DType::bf16, AttentionVariant::automatic);
-    ++ran;
-  }
-  CHECK(ran >= 5);
+  for (const Problem& p : problems())
+    for (DType t : {DType::bf16, DType::f32}) {
+      cuda::AttentionParams a;
+      a.dtype = t, a.d = p.D, a.dv = p.Dv;
+      CAPTURE(p.name);
+      CAPTURE(dtype_name(t));
+      CHECK(cuda::attention_supports(a, AttentionVariant::mma) == mma_expected(p, t));
+      if (!mma_expected(p, t)) continue;
+      check_against_reference(p, t, AttentionVariant::mma);
+      if (t == DType::bf16) check_against_reference(p, t, AttentionVariant::automatic);  // automatic = mma for bf16
+      ++ran;
+    }
+  CHECK(ran >= 10);
 }
 
 TEST_CASE("cuda/attention is bitwise reproducible (no float atomics)") {
@@ -260,7 +268,7 @@ TEST_CASE("cuda/attention is bitwise reproducible (no float atomics)") {
   const Problem p{"repro", 2, 2, 150, 300, 64, 64, 1, Layout::blhd};
   for (DType t : {DType::f32, DType::bf16}) {
     const Inputs in = make_inputs(p, t, 77);
-    for (AttentionVariant v : {AttentionVariant::simt, AttentionVariant::automatic}) {
+    for (AttentionVariant v : {AttentionVariant::simt, AttentionVariant::mma}) {
       const Result r1 = run_device(p, in, t, v), r2 = run_device(p, in, t, v);
       CAPTURE(cuda::attention_variant_name(v));
       CHECK(to_vector(r1.out) == to_vector(r2.out));
@@ -313,7 +321,9 @@ TEST_CASE("cuda/attention refuses what it cannot run, with a message") {
   if (!have_gpu()) return;
   const Problem p{"bad", 1, 1, 4, 4, 32, 32, 0, Layout::bhld};
   const Inputs in = make_inputs(p, DType::f32, 3);
-  CHECK_THROWS_AS(run_device(p, in, DType::f32, AttentionVariant::mma), std::invalid_argument);  // mma is bf16 only
+  CHECK_THROWS_AS(run_device(p, in, DType::f32, AttentionVariant::mma), std::invalid_argument);  // no mma kernel for d = 32
+  const Inputs in64 = make_inputs(p, DType::f64, 3);
+  CHECK_THROWS_AS(run_device(p, in64, DType::f64, AttentionVariant::mma), std::invalid_argument);  // nor for f64
   Tensor q = zeros({1, 1, 4, 160}, DType::f32, Device::cuda);
   CHECK_THROWS_AS(attention_fused(q, q, q), std::invalid_argument);  // head dim > 128
   // attention() falls back to the composed definition there instead.

@@ -2,12 +2,13 @@
 // tests/cuda/emulate/transform.py and run on the CPU under tests/cuda/emulate/cuda_emulation.h (one
 // thread per CUDA thread, barriers, the PTX fragment layouts of ldmatrix and mma, cp.async performed at
 // its wait, shared memory poisoned with NaN), against attention_composed in f64: every variant (simt
-// f32 / f64 / bf16, mma bf16), forward and backward, over masks (one batch fully padded), Lq != Lk,
+// f32 / f64 / bf16, mma bf16 and TF32), forward and backward, over masks (one batch fully padded), Lq != Lk,
 // d != dv, odd head dims, tiles straddled, [B, L, H, D] views and packed QKV with the gradients written
 // into one packed buffer; outputs poisoned with NaN first. Needs no GPU, so the kernels' indexing, tiling,
 // online softmax and fragment handling are checked where CI runs; speed, bank conflicts and races are
 // not (test_cuda_attention and compute-sanitizer on a GPU).
-// Tolerances: the normwise bounds argued in test_cuda_attention.cpp (same inputs, same reference).
+// Tolerances: the normwise bounds argued in test_cuda_attention.cpp (same inputs, same reference);
+// the emulated products sum in f64, the hardware's in f32, which the bounds cover.
 #include <doctest/doctest.h>
 
 #include <cmath>
@@ -138,8 +139,9 @@ void check_problem(const Problem& p, DType t, AttentionVariant v) {
   const Inputs in = make_inputs(p, t, 1234 + uint64_t(p.Lq * 7 + p.Lk));
   const Result ref = reference(in);
   const Result got = run_device(p, in, t, v);
-  const double bf = t == DType::f64 ? 1e-12 : (t == DType::bf16 ? 1e-2 : 2e-5);
-  const double bg = t == DType::f64 ? 1e-11 : (t == DType::bf16 ? 2e-2 : 1e-4);
+  const bool tf32 = t == DType::f32 && v == AttentionVariant::mma;
+  const double bf = t == DType::f64 ? 1e-12 : (t == DType::bf16 ? 1e-2 : (tf32 ? 3e-3 : 2e-5));
+  const double bg = t == DType::f64 ? 1e-11 : (t == DType::bf16 ? 2e-2 : (tf32 ? 6e-3 : 1e-4));
   CAPTURE(p.name);
   CAPTURE(dtype_name(t));
   CAPTURE(emucuda::attention_variant_name(v));
@@ -177,11 +179,12 @@ TEST_CASE("cuda/attention (emulated on the CPU) simt kernels match the composed 
     for (DType t : {DType::f32, DType::f64, DType::bf16}) check_problem(p, t, AttentionVariant::simt);
 }
 
-TEST_CASE("cuda/attention (emulated on the CPU) mma kernels match the composed definition") {
+TEST_CASE("cuda/attention (emulated on the CPU) mma kernels (bf16, TF32) match the composed definition") {
   int ran = 0;
   for (const Problem& p : problems()) {
     if (!(p.D == p.Dv && (p.D == 64 || p.D == 128))) continue;
     check_problem(p, DType::bf16, AttentionVariant::mma);
+    check_problem(p, DType::f32, AttentionVariant::mma);
     ++ran;
   }
   CHECK(ran == 6);

@@ -10,7 +10,8 @@
 //   shared memory filled with 0xFF before each block (NaN as f32 and as bf16): a read of a word
 //                 nothing wrote poisons the result.
 //   ldmatrix, mma the PTX ISA's fragment layouts (ldmatrix .x4 [.trans] .b16; mma.m16n8k16.row.col
-//                 f32.bf16.bf16.f32, products summed in f64 then rounded to f32).
+//                 f32.bf16.bf16.f32 and m16n8k8 f32.tf32.tf32.f32, products summed in f64 then rounded
+//                 to f32; cvt.rna.tf32.f32).
 // Checks: shared addresses in range, cp.async sources and ldmatrix rows 16-byte aligned, every
 // cp.async group waited for before the kernel returns. What it cannot show: speed, bank conflicts,
 // register limits, and races between threads (they run concurrently here, but not reliably
@@ -129,6 +130,54 @@ inline void ldmatrix(uint32_t (&r)[4], uint32_t addr, bool trans) {
   w.bar.arrive_and_wait();
 }
 
+template <typename T>
+T shfl(T v, int src) {
+  static_assert(sizeof(T) <= 8);
+  Warp& w = warp();
+  std::memcpy(&w.x[lane()][0], &v, sizeof(T));
+  w.bar.arrive_and_wait();
+  T r;
+  std::memcpy(&r, &w.x[src & 31][0], sizeof(T));
+  w.bar.arrive_and_wait();
+  return r;
+}
+
+inline float uint_as_float(uint32_t u) {
+  float f;
+  std::memcpy(&f, &u, 4);
+  return f;
+}
+// cvt.rna.tf32.f32: round to nearest (ties away from zero) to 10 mantissa bits, low 13 bits zero.
+inline uint32_t cvt_tf32(float x) {
+  uint32_t u;
+  std::memcpy(&u, &x, 4);
+  if ((u & 0x7f800000u) == 0x7f800000u) return u;  // inf / nan unchanged
+  return (u + 0x1000u) & 0xffffe000u;
+}
+
+// mma.m16n8k8.row.col f32 += tf32 * tf32 (the unit reads the top 19 bits of each operand).
+inline void mma_tf32(float (&c)[4], const uint32_t (&a)[4], uint32_t b0, uint32_t b1) {
+  Warp& w = warp();
+  const int l = lane();
+  for (int i = 0; i < 4; ++i) w.x[l][i] = a[i];
+  w.x[l][4] = b0, w.x[l][5] = b1;
+  w.bar.arrive_and_wait();
+  float A[16][8], B[8][8];
+  for (int ln = 0; ln < 32; ++ln) {
+    const int g = ln / 4, t = ln % 4;
+    for (int i = 0; i < 4; ++i) A[(i & 1) ? g + 8 : g][(i & 2) ? t + 4 : t] = uint_as_float(uint32_t(w.x[ln][i]) & 0xffffe000u);
+    for (int i = 0; i < 2; ++i) B[i ? t + 4 : t][g] = uint_as_float(uint32_t(w.x[ln][4 + i]) & 0xffffe000u);
+  }
+  w.bar.arrive_and_wait();
+  const int g = l / 4, t = l % 4;
+  for (int i = 0; i < 4; ++i) {
+    const int row = i < 2 ? g : g + 8, col = 2 * t + (i & 1);
+    double s = 0;
+    for (int k = 0; k < 8; ++k) s += double(A[row][k]) * double(B[k][col]);
+    c[i] = float(double(c[i]) + s);
+  }
+}
+
 // mma.m16n8k16.row.col f32 += bf16 * bf16.
 inline void mma_bf16(float (&c)[4], const uint32_t (&a)[4], uint32_t b0, uint32_t b1) {
   Warp& w = warp();
@@ -216,9 +265,10 @@ void launch(K kernel, dim3 grid, dim3 block, size_t smem, Args... args) {
 #define __device__
 #define __host__
 #define __forceinline__ inline
-#define __launch_bounds__(x)
+#define __launch_bounds__(...)
 #define __syncthreads() emu::syncthreads()
 #define __shfl_xor_sync(m, v, o) emu::shfl_xor(v, o)
+#define emu_shfl_sync(m, v, src) emu::shfl(v, src)
 using std::max;
 using std::min;
 
