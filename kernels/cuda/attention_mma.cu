@@ -22,7 +22,7 @@
 //               TF32 column load. Global -> shared by cp.async (16 bytes, zero-filled past the last row).
 // Forward BK = 64 with K_{j+1} loaded while the softmax and P V_j run, V_j while S = Q K_j^T runs.
 // Backward: dK/dV BQ = 64 (d 64) / 32 (d 128), dQ BK = 64 / 32, so that the accumulators (2 x 16 x D for
-// dK and dV) and the score tiles fit in registers.
+// dK and dV) and the score tiles fit in registers; the streamed operand of each pass is double-buffered.
 // Softmax in base 2: x = scale * log2(e) * q.k, p = exp2(x - m); LSE = (m + log2 l) ln 2 (natural units,
 // as the simt kernels and the CPU store it).
 #include <cuda_bf16.h>
@@ -340,8 +340,8 @@ __global__ void __launch_bounds__(kThreads) mma_forward_kernel(Problem<E, float>
 }
 
 // ---------------------------------------------------------------------------------------------
-// dK/dV pass. Grid (ceil(Lk / 64), min(B H, 65535)). Shared: sK, sV [64][D], sQ, sdO [BQ][D] of E,
-// lse2 (LSE log2 e), di [BQ] f32. Per query block: S^T = K Q^T, dP^T = V dO^T (16 keys x BQ per warp),
+// dK/dV pass. Grid (ceil(Lk / 64), min(B H, 65535)). Shared: sK, sV [64][D], sQ, sdO [2][BQ][D] of E
+// (double-buffered: query block i + 1 loads during block i), lse2 (LSE log2 e), di [2][BQ] f32. Per query block: S^T = K Q^T, dP^T = V dO^T (16 keys x BQ per warp),
 // P^T, dS^T in registers, then dV += P^T dO, dK += dS^T Q (16 keys x D per warp).
 template <int D, int BQ, typename E>
 __global__ void __launch_bounds__(kThreads) mma_dkdv_kernel(Problem<E, float> p, Grad<E> gr, const float* di) {
@@ -349,10 +349,10 @@ __global__ void __launch_bounds__(kThreads) mma_dkdv_kernel(Problem<E, float> p,
   extern __shared__ __align__(128) unsigned char smem_raw[];
   E* sK = reinterpret_cast<E*>(smem_raw);
   E* sV = sK + BK * D;
-  E* sQ = sV + BK * D;
-  E* sdO = sQ + BQ * D;
-  float* sL = reinterpret_cast<float*>(sdO + BQ * D);
-  float* sDi = sL + BQ;
+  E* sQb = sV + BK * D;                                // [2][BQ][D]: query block i and i + 1
+  E* sdOb = sQb + 2 * BQ * D;                          // [2][BQ][D]
+  float* sLb = reinterpret_cast<float*>(sdOb + 2 * BQ * D);  // [2][BQ]
+  float* sDib = sLb + 2 * BQ;                          // [2][BQ]
   const int warp = threadIdx.x >> 5, lane = threadIdx.x & 31, g = lane >> 2, t = lane & 3;
   const int64_t k0 = int64_t(blockIdx.x) * BK;
   const int kn = int(min(int64_t(BK), p.lk - k0));
@@ -363,9 +363,21 @@ __global__ void __launch_bounds__(kThreads) mma_dkdv_kernel(Problem<E, float> p,
     const E* go = gr.d_out + b * gr.d_out_s[0] + h * gr.d_out_s[1];
     const E* k = p.k + b * p.k_s[0] + h * p.k_s[1];
     const E* v = p.v + b * p.v_s[0] + h * p.v_s[1];
-    __syncthreads();
+    // Query block i0 into buffer `buf`: Q and dO by cp.async (the caller commits), LSE (log2 units) and D.
+    auto load_queries = [&](int64_t i0, int buf) {
+      const int qn = int(min(int64_t(BQ), p.lq - i0));
+      load_tile<D, BQ, E>(sQb + buf * BQ * D, q + i0 * p.q_s[2], p.q_s[2], qn, q);
+      load_tile<D, BQ, E>(sdOb + buf * BQ * D, go + i0 * gr.d_out_s[2], gr.d_out_s[2], qn, go);
+      for (int i = threadIdx.x; i < BQ; i += kThreads) {
+        const float L = i < qn ? p.lse[bh * p.lq + i0 + i] : ninf;
+        sLb[buf * BQ + i] = L == ninf ? ninf : L * kLog2e;
+        sDib[buf * BQ + i] = i < qn ? di[bh * p.lq + i0 + i] : 0.f;
+      }
+    };
+    __syncthreads();  // the previous (batch, head) is done with every tile
     load_tile<D, BK, E>(sK, k + k0 * p.k_s[2], p.k_s[2], kn, k);
     load_tile<D, BK, E>(sV, v + k0 * p.v_s[2], p.v_s[2], kn, v);
+    if (p.lq > 0) load_queries(0, 0);
     cp_async_commit();
     const bool valid0 = key_valid(p, b, k0 + 16 * warp + g), valid1 = key_valid(p, b, k0 + 16 * warp + g + 8);
     float dk[D / 8][4], dv[D / 8][4];  // (16, D) of this warp's keys
@@ -373,19 +385,23 @@ __global__ void __launch_bounds__(kThreads) mma_dkdv_kernel(Problem<E, float> p,
     for (int n = 0; n < D / 8; ++n)
 #pragma unroll
       for (int e = 0; e < 4; ++e) dk[n][e] = dv[n][e] = 0.f;
-    for (int64_t i0 = 0; i0 < p.lq; i0 += BQ) {
-      const int qn = int(min(int64_t(BQ), p.lq - i0));
-      __syncthreads();  // every warp is done with sQ, sdO, sL, sDi
-      load_tile<D, BQ, E>(sQ, q + i0 * p.q_s[2], p.q_s[2], qn, q);
-      load_tile<D, BQ, E>(sdO, go + i0 * gr.d_out_s[2], gr.d_out_s[2], qn, go);
-      cp_async_commit();
-      for (int i = threadIdx.x; i < BQ; i += kThreads) {
-        const float L = i < qn ? p.lse[bh * p.lq + i0 + i] : ninf;
-        sL[i] = L == ninf ? ninf : L * kLog2e;
-        sDi[i] = i < qn ? di[bh * p.lq + i0 + i] : 0.f;
+    int it = 0;
+    for (int64_t i0 = 0; i0 < p.lq; i0 += BQ, ++it) {
+      const int cur = it & 1;
+      // Block i0 + BQ streams into the other buffer while this one is computed on; that buffer was
+      // last read in the previous iteration, which ended with a barrier.
+      if (i0 + BQ < p.lq) {
+        load_queries(i0 + BQ, cur ^ 1);
+        cp_async_commit();
+        cp_async_wait<1>();  // block i0 is in
+      } else {
+        cp_async_wait<0>();
       }
-      cp_async_wait<0>();
       __syncthreads();
+      const E* sQ = sQb + cur * BQ * D;
+      const E* sdO = sdOb + cur * BQ * D;
+      const float* sL = sLb + cur * BQ;
+      const float* sDi = sDib + cur * BQ;
       float st[BQ / 8][4], dpt[BQ / 8][4];  // (16 keys, BQ queries)
 #pragma unroll
       for (int n = 0; n < BQ / 8; ++n)
@@ -434,6 +450,7 @@ __global__ void __launch_bounds__(kThreads) mma_dkdv_kernel(Problem<E, float> p,
           mma<E>(dk[2 * dp + 1], ad, bf[2], bf[3]);
         }
       }
+      __syncthreads();  // every warp is done with buffer `cur` before it is refilled
     }
     cp_async_wait<0>();  // Lq = 0: the K, V copies
     const int r0 = 16 * warp;
@@ -443,8 +460,8 @@ __global__ void __launch_bounds__(kThreads) mma_dkdv_kernel(Problem<E, float> p,
 }
 
 // ---------------------------------------------------------------------------------------------
-// dQ pass. Grid (ceil(Lq / 64), min(B H, 65535)). Shared: sQ, sdO [64][D], sK, sV [BK][D] of E,
-// valid [BK] f32. Per key block: S = Q K^T, dP = dO V^T (16 queries x BK per warp), dS in registers,
+// dQ pass. Grid (ceil(Lq / 64), min(B H, 65535)). Shared: sQ, sdO [64][D], sK, sV [2][BK][D] of E
+// (double-buffered: key block j + 1 loads during block j), valid [2][BK] f32. Per key block: S = Q K^T, dP = dO V^T (16 queries x BK per warp), dS in registers,
 // dQ += dS K (16 x D per warp).
 template <int D, int BK, typename E>
 __global__ void __launch_bounds__(kThreads) mma_dq_kernel(Problem<E, float> p, Grad<E> gr, const float* di) {
@@ -452,9 +469,9 @@ __global__ void __launch_bounds__(kThreads) mma_dq_kernel(Problem<E, float> p, G
   extern __shared__ __align__(128) unsigned char smem_raw[];
   E* sQ = reinterpret_cast<E*>(smem_raw);
   E* sdO = sQ + BQ * D;
-  E* sK = sdO + BQ * D;
-  E* sV = sK + BK * D;
-  float* sValid = reinterpret_cast<float*>(sV + BK * D);
+  E* sKb = sdO + BQ * D;                                // [2][BK][D]: key block j and j + 1
+  E* sVb = sKb + 2 * BK * D;                            // [2][BK][D]
+  float* sValidb = reinterpret_cast<float*>(sVb + 2 * BK * D);  // [2][BK]
   const int warp = threadIdx.x >> 5, lane = threadIdx.x & 31, g = lane >> 2, t = lane & 3;
   const int64_t q0 = int64_t(blockIdx.x) * BQ;
   const int qn = int(min(int64_t(BQ), p.lq - q0));
@@ -465,9 +482,17 @@ __global__ void __launch_bounds__(kThreads) mma_dq_kernel(Problem<E, float> p, G
     const E* go = gr.d_out + b * gr.d_out_s[0] + h * gr.d_out_s[1];
     const E* k = p.k + b * p.k_s[0] + h * p.k_s[1];
     const E* v = p.v + b * p.v_s[0] + h * p.v_s[1];
-    __syncthreads();
+    // Key block k0 into buffer `buf`: K and V by cp.async (the caller commits), the validity flags.
+    auto load_keys = [&](int64_t k0, int buf) {
+      const int kn = int(min(int64_t(BK), p.lk - k0));
+      load_tile<D, BK, E>(sKb + buf * BK * D, k + k0 * p.k_s[2], p.k_s[2], kn, k);
+      load_tile<D, BK, E>(sVb + buf * BK * D, v + k0 * p.v_s[2], p.v_s[2], kn, v);
+      for (int j = threadIdx.x; j < BK; j += kThreads) sValidb[buf * BK + j] = key_valid(p, b, k0 + j) ? 1.f : 0.f;
+    };
+    __syncthreads();  // the previous (batch, head) is done with every tile
     load_tile<D, BQ, E>(sQ, q + q0 * p.q_s[2], p.q_s[2], qn, q);
     load_tile<D, BQ, E>(sdO, go + q0 * gr.d_out_s[2], gr.d_out_s[2], qn, go);
+    if (p.lk > 0) load_keys(0, 0);
     cp_async_commit();
     // LSE (log2 units) and D of rows g, g + 8 of this warp.
     float L[2], Dr[2];
@@ -481,15 +506,22 @@ __global__ void __launch_bounds__(kThreads) mma_dq_kernel(Problem<E, float> p, G
     float dq[D / 8][4];
 #pragma unroll
     for (int n = 0; n < D / 8; ++n) dq[n][0] = dq[n][1] = dq[n][2] = dq[n][3] = 0.f;
-    for (int64_t k0 = 0; k0 < p.lk; k0 += BK) {
-      const int kn = int(min(int64_t(BK), p.lk - k0));
-      __syncthreads();  // every warp is done with sK, sV, sValid
-      load_tile<D, BK, E>(sK, k + k0 * p.k_s[2], p.k_s[2], kn, k);
-      load_tile<D, BK, E>(sV, v + k0 * p.v_s[2], p.v_s[2], kn, v);
-      cp_async_commit();
-      for (int j = threadIdx.x; j < BK; j += kThreads) sValid[j] = key_valid(p, b, k0 + j) ? 1.f : 0.f;
-      cp_async_wait<0>();
+    int it = 0;
+    for (int64_t k0 = 0; k0 < p.lk; k0 += BK, ++it) {
+      const int cur = it & 1;
+      // Block k0 + BK streams into the other buffer (last read in the previous iteration, which ended
+      // with a barrier) while this one is computed on.
+      if (k0 + BK < p.lk) {
+        load_keys(k0 + BK, cur ^ 1);
+        cp_async_commit();
+        cp_async_wait<1>();  // block k0 (and Q, dO) are in
+      } else {
+        cp_async_wait<0>();
+      }
       __syncthreads();
+      const E* sK = sKb + cur * BK * D;
+      const E* sV = sVb + cur * BK * D;
+      const float* sValid = sValidb + cur * BK;
       float s[BK / 8][4], dp[BK / 8][4];  // (16 queries, BK keys)
 #pragma unroll
       for (int n = 0; n < BK / 8; ++n)
@@ -531,6 +563,7 @@ __global__ void __launch_bounds__(kThreads) mma_dq_kernel(Problem<E, float> p, G
           mma<E>(dq[2 * dd + 1], a, bf[2], bf[3]);
         }
       }
+      __syncthreads();  // every warp is done with buffer `cur` before it is refilled
     }
     cp_async_wait<0>();  // Lk = 0: the Q, dO copies
     const int r0 = 16 * warp;
@@ -568,14 +601,14 @@ template <int D, typename E>
 void backward_typed(const Problem<E, float>& pr, const Grad<E>& gr, const float* di) {
   constexpr int B2 = D == 64 ? 64 : 32;  // BQ of the dK/dV pass, BK of the dQ pass
   if (pr.lk > 0) {
-    const size_t smem = size_t((2 * 64 + 2 * B2) * D) * sizeof(E) + 2 * B2 * sizeof(float);
+    const size_t smem = size_t((2 * 64 + 4 * B2) * D) * sizeof(E) + 4 * B2 * sizeof(float);
     auto kernel = mma_dkdv_kernel<D, B2, E>;
     launch_prep(kernel, smem);
     kernel<<<grid_of((pr.lk + 63) / 64, pr.batch * pr.heads), kThreads, smem>>>(pr, gr, di);
     detail::check_launch("attention mma_dkdv_kernel");
   }
   if (pr.lq > 0) {
-    const size_t smem = size_t((2 * 64 + 2 * B2) * D) * sizeof(E) + B2 * sizeof(float);
+    const size_t smem = size_t((2 * 64 + 4 * B2) * D) * sizeof(E) + 2 * B2 * sizeof(float);
     auto kernel = mma_dq_kernel<D, B2, E>;
     launch_prep(kernel, smem);
     kernel<<<grid_of((pr.lq + 63) / 64, pr.batch * pr.heads), kThreads, smem>>>(pr, gr, di);
