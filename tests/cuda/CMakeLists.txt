@@ -22,7 +22,8 @@ if(VIGT_HAVE_CUDA)
     vigt_test(test_cuda_attention_emulated SOURCES test_cuda_attention_emulated.cpp ${emu_gen}/attention.cpp ${emu_gen}/attention_mma.cpp
               DEPS vigt_autograd Threads::Threads LABELS cuda_emulated)
     target_include_directories(test_cuda_attention_emulated PRIVATE ${emu_gen} ${CUDAToolkit_INCLUDE_DIRS})
-    target_compile_options(test_cuda_attention_emulated PRIVATE -Wno-unknown-pragmas)  # #pragma unroll
+    # #pragma unroll; and no fortified longjmp: the emulation switches between fiber stacks with _longjmp.
+    target_compile_options(test_cuda_attention_emulated PRIVATE -Wno-unknown-pragmas -U_FORTIFY_SOURCE -D_FORTIFY_SOURCE=0)
   endif()
 endif()
 # The GEMM test needs the CUDA headers, so only a CUDA build has it (kernels/cuda/gemm.h).

@@ -1,10 +1,13 @@
 // Host emulation of the CUDA features the attention kernels use (kernels/cuda/attention*.cu), so the
 // kernels' own source runs on a machine without a GPU (tests/cuda/test_cuda_attention_emulated.cpp; the
 // sources are rewritten by transform.py: launches, shared memory, inline PTX -> the calls below).
-//   threads       one std::thread per CUDA thread of a block; blocks run one after another.
-//   __syncthreads std::barrier over the block; warp collectives (shfl.xor, ldmatrix, mma) exchange
+//   threads       one fiber (ucontext) per CUDA thread of a block, all on the calling OS thread; blocks
+//                 run one after another; inside a block the fibers take turns, each running until its
+//                 next barrier (so every interleaving tested is barrier to barrier).
+//   __syncthreads a barrier over the block's fibers; warp collectives (shfl, ldmatrix, mma) exchange
 //                 through a per-warp buffer between two warp barriers, so every lane must take part
-//                 (as the hardware's .sync forms require).
+//                 (as the hardware's .sync forms require); a barrier some threads never reach is
+//                 reported as a deadlock.
 //   cp.async      queued per thread and performed at cp.async.wait_group, oldest group first: a read
 //                 of shared memory before its wait sees the poison, not the data.
 //   shared memory filled with 0xFF before each block (NaN as f32 and as bf16): a read of a word
@@ -14,14 +17,17 @@
 //                 to f32; cvt.rna.tf32.f32).
 // Checks: shared addresses in range, cp.async sources and ldmatrix rows 16-byte aligned, every
 // cp.async group waited for before the kernel returns. What it cannot show: speed, bank conflicts,
-// register limits, and races between threads (they run concurrently here, but not reliably
-// interleaved): compute-sanitizer racecheck on a GPU is still needed for those.
+// register limits, and races between threads (fibers switch only at barriers, so a missing barrier
+// between a write and another thread's read may go unseen): compute-sanitizer racecheck on a GPU is
+// still needed for those.
 #pragma once
 #include <cuda_bf16.h>
 #include <cstdio>
 
+#include <setjmp.h>
+#include <ucontext.h>
+
 #include <algorithm>
-#include <barrier>
 #include <cmath>
 #include <cstdint>
 #include <cstring>
@@ -29,7 +35,6 @@
 #include <memory>
 #include <stdexcept>
 #include <string>
-#include <thread>
 #include <vector>
 
 struct EmuIdx {
@@ -38,29 +43,73 @@ struct EmuIdx {
 
 namespace emu {
 
-struct Warp {
-  std::barrier<> bar{32};
-  uint64_t x[32][16];
+void yield();
+
+// A barrier over `expected` fibers: the last to arrive releases the others (who wait by yielding).
+struct Barrier {
+  int expected = 0, arrived = 0;
+  uint64_t gen = 0;
+  void arrive_and_wait();
 };
-struct Block {
-  int nthreads = 0;
-  std::unique_ptr<std::barrier<>> bar;
-  std::vector<unsigned char> smem;
-  std::vector<std::unique_ptr<Warp>> warps;
+
+struct Warp {
+  Barrier bar;
+  uint64_t x[32][16];
 };
 struct Copy {
   void* dst;
   const void* src;
   int bytes;
 };
-inline thread_local EmuIdx t_threadIdx, t_blockIdx;
-inline thread_local dim3 t_blockDim, t_gridDim;
-inline thread_local Block* t_block = nullptr;
-inline thread_local std::vector<std::vector<Copy>> t_groups;  // committed groups, oldest first
-inline thread_local std::vector<Copy> t_open;
+struct Fiber {
+  ucontext_t ctx;  // used once, to start it on its own stack; switches after that go through jb
+  jmp_buf jb;
+  bool started = false;
+  char* stack = nullptr;
+  bool done = false;
+  const struct Barrier* waiting = nullptr;  // the barrier it waits at, and that barrier's generation then
+  uint64_t wait_gen = 0;
+  std::string error;
+  std::vector<std::vector<Copy>> groups;  // committed cp.async groups, oldest first
+  std::vector<Copy> open;
+};
+struct Block {
+  int nthreads = 0;
+  Barrier bar;
+  std::vector<unsigned char> smem;
+  std::vector<std::unique_ptr<Warp>> warps;
+  ucontext_t sched;
+};
+
+// The emulated thread that runs (one OS thread runs every fiber, so plain globals suffice).
+inline EmuIdx t_threadIdx, t_blockIdx;
+inline dim3 t_blockDim, t_gridDim;
+inline Block* t_block = nullptr;
+inline Fiber* t_fiber = nullptr;
+inline uint64_t g_events = 0;  // barrier releases and finished fibers: no change in a whole pass = deadlock
+inline std::function<void()>* g_body = nullptr;
+inline jmp_buf g_sched;  // the scheduler's resume point
+
+// _setjmp/_longjmp switch (no signal-mask system call, unlike swapcontext).
+inline void yield() {
+  if (!_setjmp(t_fiber->jb)) _longjmp(g_sched, 1);
+}
+inline void Barrier::arrive_and_wait() {
+  const uint64_t g = gen;
+  if (++arrived == expected) {
+    arrived = 0;
+    ++gen;
+    ++g_events;
+    return;
+  }
+  t_fiber->waiting = this;  // the scheduler skips this fiber until the barrier moves on
+  t_fiber->wait_gen = g;
+  while (gen == g) yield();
+  t_fiber->waiting = nullptr;
+}
 
 inline unsigned char* shared() { return t_block->smem.data(); }
-inline void syncthreads() { t_block->bar->arrive_and_wait(); }
+inline void syncthreads() { t_block->bar.arrive_and_wait(); }
 inline Warp& warp() { return *t_block->warps[t_threadIdx.x / 32]; }
 inline int lane() { return int(t_threadIdx.x % 32); }
 
@@ -86,19 +135,20 @@ inline void cp_async(void* dst, const void* src, int bytes) {
   if (static_cast<unsigned char*>(dst) < shared() || static_cast<unsigned char*>(dst) + 16 > shared() + t_block->smem.size())
     throw std::runtime_error("emu: cp.async destination outside shared memory");
   if ((reinterpret_cast<uintptr_t>(src) % 16) != 0 && bytes > 0) throw std::runtime_error("emu: cp.async source not 16-byte aligned");
-  t_open.push_back({dst, src, bytes});
+  t_fiber->open.push_back({dst, src, bytes});
 }
 inline void commit() {
-  t_groups.push_back(std::move(t_open));
-  t_open.clear();
+  t_fiber->groups.push_back(std::move(t_fiber->open));
+  t_fiber->open.clear();
 }
 inline void wait_group(int n) {
-  while (int(t_groups.size()) > n) {
-    for (const Copy& c : t_groups.front()) {
+  auto& groups = t_fiber->groups;
+  while (int(groups.size()) > n) {
+    for (const Copy& c : groups.front()) {
       std::memset(c.dst, 0, 16);
       if (c.bytes > 0) std::memcpy(c.dst, c.src, size_t(c.bytes));
     }
-    t_groups.erase(t_groups.begin());
+    groups.erase(groups.begin());
   }
 }
 
@@ -212,40 +262,77 @@ inline void mma_bf16(float (&c)[4], const uint32_t (&a)[4], uint32_t b0, uint32_
   }
 }
 
+inline void fiber_entry() {
+  Fiber* f = t_fiber;
+  try {
+    (*g_body)();
+    if (!f->groups.empty() || !f->open.empty()) f->error = "cp.async copies never waited for";
+  } catch (const std::exception& e) {
+    f->error = e.what();
+  }
+  f->done = true;
+  ++g_events;
+  _longjmp(g_sched, 1);  // never returns: its stack is dropped
+}
+
+// Runs every block of the grid in turn; inside a block, the fibers (one per thread) round-robin, each
+// running until its next barrier. Fiber stacks are allocated once and reused.
 template <typename K, typename... Args>
 void launch(K kernel, dim3 grid, dim3 block, size_t smem, Args... args) {
+  constexpr size_t kStack = size_t(256) << 10;
+  static std::vector<std::unique_ptr<char[]>> stacks;
   const int nt = int(block.x);
   if (nt % 32 != 0) throw std::runtime_error("emu: block size not a multiple of 32");
+  while (int(stacks.size()) < nt) stacks.emplace_back(new char[kStack]);
+  std::vector<Fiber> fibers(static_cast<size_t>(nt));
+  std::function<void()> body = [&] { kernel(args...); };
   for (unsigned by = 0; by < grid.y; ++by)
     for (unsigned bx = 0; bx < grid.x; ++bx) {
       Block b;
       b.nthreads = nt;
-      b.bar = std::make_unique<std::barrier<>>(nt);
+      b.bar.expected = nt;
       b.smem.assign(std::max<size_t>(smem, 16), 0xFF);
-      for (int w = 0; w < nt / 32; ++w) b.warps.push_back(std::make_unique<Warp>());
-      std::vector<std::thread> ts;
-      std::vector<std::string> errors(static_cast<size_t>(nt));
-      for (int t = 0; t < nt; ++t)
-        ts.emplace_back([&, t] {
+      for (int w = 0; w < nt / 32; ++w) {
+        b.warps.push_back(std::make_unique<Warp>());
+        b.warps.back()->bar.expected = 32;
+      }
+      t_block = &b;
+      t_blockIdx = EmuIdx{bx, by, 0};
+      t_blockDim = block;
+      t_gridDim = grid;
+      g_body = &body;
+      for (int t = 0; t < nt; ++t) {
+        Fiber& f = fibers[size_t(t)];
+        f = Fiber{};
+        f.stack = stacks[size_t(t)].get();
+        getcontext(&f.ctx);
+        f.ctx.uc_stack.ss_sp = f.stack;
+        f.ctx.uc_stack.ss_size = kStack;
+        f.ctx.uc_link = &b.sched;
+        makecontext(&f.ctx, fiber_entry, 0);
+      }
+      int remaining = nt;
+      while (remaining > 0) {
+        const uint64_t before = g_events;
+        for (int t = 0; t < nt; ++t) {
+          Fiber& f = fibers[size_t(t)];
+          if (f.done || (f.waiting && f.waiting->gen == f.wait_gen)) continue;
+          t_fiber = &f;
           t_threadIdx = EmuIdx{unsigned(t), 0, 0};
-          t_blockIdx = EmuIdx{bx, by, 0};
-          t_blockDim = block;
-          t_gridDim = grid;
-          t_block = &b;
-          t_groups.clear();
-          t_open.clear();
-          try {
-            kernel(args...);
-            if (!t_groups.empty() || !t_open.empty()) errors[size_t(t)] = "cp.async copies never waited for";
-          } catch (const std::exception& e) {
-            errors[size_t(t)] = e.what();
-            fprintf(stderr, "emu thread %d: %s\n", t, e.what());
-            std::abort();  // a thrown thread would deadlock the barriers
+          if (!_setjmp(g_sched)) {
+            if (!f.started) {
+              f.started = true;
+              swapcontext(&b.sched, &f.ctx);
+            } else {
+              _longjmp(f.jb, 1);
+            }
           }
-        });
-      for (auto& th : ts) th.join();
-      for (auto& e : errors)
-        if (!e.empty()) throw std::runtime_error("emu kernel: " + e);
+          if (!f.error.empty()) throw std::runtime_error("emu kernel, thread " + std::to_string(t) + ": " + f.error);
+          if (f.done) --remaining;
+        }
+        if (remaining > 0 && g_events == before)
+          throw std::runtime_error("emu kernel: deadlock (a barrier that not every thread of the block or warp reaches)");
+      }
     }
 }
 
