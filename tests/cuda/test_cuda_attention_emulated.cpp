@@ -169,6 +169,8 @@ std::vector<Problem> problems() {
       {"packed qkv d128", 1, 2, 40, 40, 128, 128, 0, Layout::packed},
       {"odd dims d5 dv6", 1, 2, 17, 37, 5, 6, 1, Layout::bhld},
       {"cross d128 [B,L,H,D] views", 1, 1, 20, 100, 128, 128, 0, Layout::blhd},
+      {"ViT self-attention, 313 tokens (4 x 64 + 57)", 1, 2, 313, 313, 64, 64, 0, Layout::packed},
+      {"cross 100 x 700 masked", 1, 1, 100, 700, 64, 64, 1, Layout::blhd},
   };
 }
 
@@ -187,5 +189,5 @@ TEST_CASE("cuda/attention (emulated on the CPU) mma kernels (bf16, TF32) match t
     check_problem(p, DType::f32, AttentionVariant::mma);
     ++ran;
   }
-  CHECK(ran == 6);
+  CHECK(ran == 8);
 }
