@@ -17,6 +17,7 @@ option(VIGT_SANITIZE "Build with AddressSanitizer + UndefinedBehaviorSanitizer" 
 option(VIGT_FUZZ "Build the libFuzzer targets fuzz_<reader> of tests/fuzz (clang only; docs/reliability.md)" OFF)
 option(VIGT_BUILD_TESTS "Build the tests" ON)
 option(VIGT_BUILD_BENCH "Build the benchmarks" ON)
+option(VIGT_BUILD_EXAMPLES "Build the examples (and their tests)" ON)
 set(VIGT_SHARED_DIR "${CMAKE_SOURCE_DIR}/../shared" CACHE PATH
     "Where shared/ (docs, fixtures, sample data) lives; the VIGT_SHARED environment variable overrides it at run time")
 
@@ -53,7 +54,9 @@ if(VIGT_BUILD_TESTS)
   enable_testing()
   add_subdirectory(tests)
 endif()
-add_subdirectory(examples)
+if(VIGT_BUILD_EXAMPLES)
+  add_subdirectory(examples)
+endif()
 if(VIGT_BUILD_BENCH)
   add_subdirectory(bench)
 endif()
