@@ -20,22 +20,15 @@
 #include "autograd/ops/ops.h"
 #include "kernels/cuda/attention.h"
 #include "kernels/cuda/runtime.h"
+#include "cuda/have_gpu.h"
 #include "tensor/random.h"
 #include "tensor/view.h"
 
 using namespace vigt;
+using vigt::test::have_gpu;
 using cuda::AttentionVariant;
 
 namespace {
-
-bool have_gpu() {
-  if (!cuda::available()) {
-    MESSAGE("skipped: no CUDA device on this machine, or a build without CUDA");
-    return false;
-  }
-  cuda::init();
-  return true;
-}
 
 enum class Layout { bhld, blhd, packed };
 

@@ -9,24 +9,17 @@
 
 #include "autograd/ops/ops.h"
 #include "kernels/cuda/runtime.h"
+#include "cuda/have_gpu.h"
 #include "ops/op_harness.h"
 #include "tensor/random.h"
 #include "tensor/view.h"
 
 using namespace vigt;
+using vigt::test::have_gpu;
 using vigt::test::InputSpec;
 using vigt::test::OpCase;
 
 namespace {
-
-bool have_gpu() {
-  if (!cuda::available()) {
-    MESSAGE("skipped: no CUDA device on this machine, or a build without CUDA");
-    return false;
-  }
-  cuda::init();
-  return true;
-}
 
 OpCase make(const std::string& name, std::vector<InputSpec> inputs, test::OpFn op, double rtol, double atol) {
   OpCase c;

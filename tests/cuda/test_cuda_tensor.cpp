@@ -12,21 +12,14 @@
 #include "kernels/cuda/adamw.h"
 #include "kernels/cuda/reduce.h"
 #include "kernels/cuda/runtime.h"
+#include "cuda/have_gpu.h"
 #include "tensor/random.h"
 #include "tensor/view.h"
 
 using namespace vigt;
+using vigt::test::have_gpu;
 
 namespace {
-
-bool have_gpu() {
-  if (!cuda::available()) {
-    MESSAGE("skipped: no CUDA device on this machine, or a build without CUDA");
-    return false;
-  }
-  cuda::init();
-  return true;
-}
 
 Tensor on_gpu(const Tensor& t) { return to_device(t, Device::cuda); }
 

@@ -5,10 +5,12 @@
 
 #include "autograd/ops/ops.h"
 #include "kernels/cuda/runtime.h"
+#include "cuda/have_gpu.h"
 #include "op_harness.h"
 #include "reference.h"
 
 using namespace vigt;
+using vigt::test::have_gpu;
 using vigt::test::InputSpec;
 using vigt::test::OpCase;
 
@@ -23,12 +25,6 @@ OpCase doubling_case(test::OpFn op) {
   c.rtol = 0;
   c.atol = 0;  // x*2 is exact in binary floating point, on either device
   return c;
-}
-
-bool have_gpu() {
-  if (cuda::available()) return true;
-  MESSAGE("skipped: no CUDA device on this machine, or a build without CUDA");
-  return false;
 }
 
 }  // namespace
