@@ -70,11 +70,14 @@ int gemm_threads(int64_t m, int64_t n, int64_t k) {
 
 // The no-pack path pays off when packing would cost a sizeable share of the math: few columns (each A
 // element is used only n times) or an A small enough to stay in L2 while it is re-read once per
-// 32-column strip. k is bounded so a k x 32 strip of B stays in L1/L2.
+// 32-column strip. k is bounded so a k x 32 strip of B stays in L1/L2. But a strip of an unpacked B
+// is k rows ldb apart: past ~1024 columns each row sits on its own 4 KiB page, the prefetcher loses
+// the stream and the strip reads at page-walk speed (32x288 by 288x16384, the tiny model's 3x3
+// 32 -> 32 conv at 128^2, ran at 24 GFLOP/s here), while packing B costs only 1/(2m) of the math.
 bool use_direct(const GemmArgs<float>& g) {
   if (active_isa() != Isa::avx512) return false;
   if (g.k > gemm_detail::kDirectMaxK) return false;
-  return g.n <= 64 || g.m * g.k <= 64 * 1024;
+  return g.n <= 64 || (g.m * g.k <= 64 * 1024 && g.n <= 1024);
 }
 
 void sgemm_direct(const GemmArgs<float>& g, int threads) {

@@ -178,7 +178,7 @@ TEST_CASE("gemm/sgemm exact, all variants x ISAs x transposes, small blocks") {
 
 TEST_CASE("gemm/sgemm exact at the real block sizes") {
   // Straddle the shipped tables (avx512 KC=1024, MC=120, NC=1536; avx2 KC=256, MC=168, NC=4080; portable
-  // KC=256, MC=192, NC=4096), the no-pack path's limits (k <= 512, n <= 64, m*k <= 64K) and MR/NR of each
+  // KC=256, MC=192, NC=4096), the no-pack path's limits (k <= 512; n <= 64, or m*k <= 64K and n <= 1024) and MR/NR of each
   // kernel. k stays <= 1025, so |sums| <= 16*1025 < 2^24 and the exactness argument holds.
   const std::vector<Shape3> shapes = {{13, 33, 1025}, {121, 40, 20},  {23, 4100, 5},   {97, 65, 513},
                                       {12, 64, 512},  {193, 100, 257}, {169, 47, 70},  {2, 1537, 3}};
