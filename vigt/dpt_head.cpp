@@ -6,7 +6,7 @@
 
 namespace vigt::model {
 
-Tensor sincos_uv_embedding(int64_t channels, int64_t h, int64_t w, double aspect) {
+Tensor sincos_uv_embedding(int64_t channels, int64_t h, int64_t w, double aspect, Device device) {
   const int64_t quarter = channels / 4;
   const double diag = std::sqrt(aspect * aspect + 1.0);
   const double span_u = aspect / diag, span_v = 1.0 / diag;
@@ -27,7 +27,7 @@ Tensor sincos_uv_embedding(int64_t channels, int64_t h, int64_t w, double aspect
         p[(3 * quarter + k) * h * w + at] = std::cos(v * omega);
       }
   }
-  return pe;
+  return device == Device::cpu ? pe : to_device(pe, device);
 }
 
 ResidualConvUnit::ResidualConvUnit(int64_t f, Generator& gen) {
@@ -88,7 +88,7 @@ Tensor DptHead::forward(const std::vector<Tensor>& bev_tokens) const {
     const int64_t B = t.size(0), E = t.size(2);
     Tensor x = reshape(permute(t, {0, 2, 1}), {B, E, hi, wi});                      // [B, E, hi, wi]
     x = projects[i]->forward(x);                                                    // [B, oc_i, hi, wi]
-    if (config.dpt_pos_embed) x = x + sincos_uv_embedding(x.size(1), hi, wi, aspect) * 0.1;
+    if (config.dpt_pos_embed) x = x + sincos_uv_embedding(x.size(1), hi, wi, aspect, x.device()) * 0.1;
     if (i == 0) x = resize0->forward(x);                                            // [B, oc0, 4hi, 4wi]
     if (i == 1) x = resize1->forward(x);                                            // [B, oc1, 2hi, 2wi]
     if (i == 3) x = resize3->forward(x);                                            // [B, oc3, hi/2, wi/2]
@@ -101,7 +101,7 @@ Tensor DptHead::forward(const std::vector<Tensor>& bev_tokens) const {
   out = refinenet[0]->forward(out, levels[0], {0, 0});                              // [B, F, 8hi, 8wi]
   out = output_conv1->forward(out);                                                 // [B, F, 8hi, 8wi]
   out = interpolate_bilinear(out, {Ho, Wo}, /*align_corners=*/true);                // [B, F, Ho, Wo]
-  if (config.dpt_pos_embed) out = out + sincos_uv_embedding(out.size(1), Ho, Wo, aspect) * 0.1;
+  if (config.dpt_pos_embed) out = out + sincos_uv_embedding(out.size(1), Ho, Wo, aspect, out.device()) * 0.1;
   return out;
 }
 

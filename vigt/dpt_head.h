@@ -12,7 +12,8 @@ namespace vigt::model {
 // The sin-cos UV embedding (VGGT's position_grid_to_embed on create_uv_grid) for a C x h x w map
 // of an image with aspect ratio `aspect` (width / height): [C, h, w], channels
 // [sin(u w_k), cos(u w_k), sin(v w_k), cos(v w_k)] with w_k = 100^(-k/(C/4)); u along w, v along h.
-Tensor sincos_uv_embedding(int64_t channels, int64_t h, int64_t w, double aspect);
+// Computed on the host (float32, as the official code), then placed on `device`.
+Tensor sincos_uv_embedding(int64_t channels, int64_t h, int64_t w, double aspect, Device device = Device::cpu);
 
 // relu(x) + conv2(relu(conv1(relu(x)))): the official in-place ReLU makes the skip carry relu(x).
 class ResidualConvUnit : public nn::Module {

@@ -24,19 +24,19 @@ Tensor ViGT::pad_sequences(const std::vector<Tensor>& seqs, Tensor* key_padding_
   const int64_t B = int64_t(seqs.size()), E = seqs[0].size(1);
   std::vector<Tensor> rows;
   bool padded = false;
-  Tensor mask = zeros({B, lmax}, DType::u8);
+  Tensor mask = zeros({B, lmax}, DType::u8);  // filled here on the host, then moved to the tokens' device
   uint8_t* m = mask.data<uint8_t>();
   for (int64_t b = 0; b < B; ++b) {
     const int64_t len = seqs[b].size(0);
     Tensor s = seqs[b];
     if (len < lmax) {
-      s = concat({s, zeros({lmax - len, E}, s.dtype())}, 0);
+      s = concat({s, zeros({lmax - len, E}, s.dtype(), s.device())}, 0);
       for (int64_t i = len; i < lmax; ++i) m[b * lmax + i] = 1;  // every position >= len
       padded = true;
     }
     rows.push_back(s);
   }
-  if (key_padding_mask) *key_padding_mask = padded ? mask : Tensor();
+  if (key_padding_mask) *key_padding_mask = padded ? to_device(mask, seqs[0].device()) : Tensor();
   return stack(rows, 0);                                          // [B, Lmax, E]
 }
 
@@ -92,7 +92,7 @@ Tensor ViGT::encode(const std::vector<CameraSet>& batch, EncodeTrace* trace) con
           throw std::invalid_argument("ViGT::encode: camera slot " + std::to_string(s.slots[c]) + " outside [0, " + std::to_string(kMaxCameraSlots) + ")");
         token_slot.insert(token_slot.end(), size_t(cam_tokens[0][c].size(0)), double(s.slots[c]));
       }
-      Tensor slot_rows = index_select(camera_slot_embed, 0, from_vector(token_slot, {int64_t(token_slot.size())}, DType::i64));  // [sum L_c, E]
+      Tensor slot_rows = index_select(camera_slot_embed, 0, to_device(from_vector(token_slot, {int64_t(token_slot.size())}, DType::i64), camera_slot_embed.device()));  // [sum L_c, E]
       for (int64_t l = 0; l < n_layers; ++l) per_layer[l].back() = add(per_layer[l].back(), slot_rows);               // [sum L_c, E]
     }
     if (config.camera_token_queries) {
@@ -140,7 +140,7 @@ Tensor ViGT::occupancy(const Tensor& bev, const Tensor& queries) const {
   Tensor p = sigmoid(decode(bev, queries));                                     // [B, N]
   Tensor x = select(queries, 2, 0), y = select(queries, 2, 1);
   Tensor in_ego = mul(mul(to_dtype(gt(x, -1.0), p.dtype()), to_dtype(lt(x, 3.5), p.dtype())), to_dtype(lt(abs(y), 1.0), p.dtype()));
-  return where(gt(in_ego, 0.5), zeros({}, p.dtype()), p);                       // [B, N]
+  return where(gt(in_ego, 0.5), zeros({}, p.dtype(), p.device()), p);                       // [B, N]
 }
 
 }  // namespace vigt::model

@@ -30,3 +30,6 @@ endif()
 if(VIGT_HAVE_CUDA)
   vigt_test(test_cuda_gemm SOURCES test_cuda_gemm.cpp DEPS vigt_kernels_cuda LABELS cuda)
 endif()
+# The whole model on the GPU against the CPU (vigt-train/vigt-infer --device cuda); skips without a GPU.
+vigt_test(test_cuda_model SOURCES test_cuda_model.cpp DEPS vigt_apps LABELS cuda)
+target_compile_definitions(test_cuda_model PRIVATE VIGT_CONFIGS_DIR="${PROJECT_SOURCE_DIR}/configs")

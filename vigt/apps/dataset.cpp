@@ -155,6 +155,15 @@ Batch collate(std::vector<TrainSample> samples) {
   return b;
 }
 
+Batch to_device(Batch batch, Device device) {
+  if (device == Device::cpu) return batch;
+  for (model::CameraSet& set : batch.cameras)
+    for (Tensor& im : set.images) im = vigt::to_device(im, device);
+  batch.queries = vigt::to_device(batch.queries, device);
+  batch.labels = vigt::to_device(batch.labels, device);
+  return batch;
+}
+
 BatchLoader::BatchLoader(const FrameSource& source, int64_t short_side, const TrainConfig& cfg, uint64_t seed, int64_t shard,
                          int64_t shards)
     : source_(source), short_side_(short_side), cfg_(cfg), seed_(seed), shard_(shard), shards_(shards) {

@@ -56,6 +56,8 @@ struct Batch {
 TrainSample make_sample(const data::Frame& frame, const SampleInfo& info, int64_t short_side, const TrainConfig& cfg,
                         uint64_t seed, uint64_t key);
 Batch collate(std::vector<TrainSample> samples);
+// The batch's tensors (images, queries, labels) on `device`; the data pipeline itself stays on the host.
+Batch to_device(Batch batch, Device device);
 
 // The training batches, balanced over rig families (step s, slot b draws family (s*B + b) mod F, then
 // a scene of that family), prepared one step ahead on a background thread. With `shards` > 1 (data

@@ -7,7 +7,13 @@
 
 namespace vigt::apps {
 
-Tensor forward_loss(const model::ViGT& model, const Batch& batch) {
+Device model_device(const model::ViGT& model) {
+  const auto params = model.parameters();
+  return params.empty() ? Device::cpu : params.front().device();
+}
+
+Tensor forward_loss(const model::ViGT& model, const Batch& host_batch) {
+  const Batch batch = to_device(host_batch, model_device(model));  // the data pipeline runs on the host
   Tensor bev = model.encode(batch.cameras);                       // [B, F, H, W]
   Tensor logits = model.decode(bev, batch.queries);               // [B, N]
   return binary_cross_entropy_with_logits(logits, batch.labels);  // mean over B*N queries
@@ -31,7 +37,7 @@ DepthValidation validation_depth(const model::ViGT& model, const std::vector<Tra
   DepthValidation v;
   const size_t n = std::min(samples.size(), frames.size());
   for (size_t k = 0; k < n; ++k) {
-    Tensor bev = model.encode({samples[k].cameras});  // [1, F, H, W]
+    Tensor bev = model.encode(to_device(collate({samples[k]}), model_device(model)).cameras);  // [1, F, H, W]
     const eval::LogitField field = eval::folded_field(std::make_shared<eval::FoldedDecoder>(*model.decoder, bev));
     const FrameMetrics m = evaluate_frame(field, frames[k], samples[k].info, nullptr, opt);
     v.absrel += m.absrel / double(n);

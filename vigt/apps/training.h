@@ -7,7 +7,10 @@
 
 namespace vigt::apps {
 
-// encode -> decode -> mean BCE over every query of the batch.
+// Where the model's parameters live (vigt-train --device moves them all there).
+Device model_device(const model::ViGT& model);
+
+// encode -> decode -> mean BCE over every query of the batch (moved to the model's device first).
 Tensor forward_loss(const model::ViGT& model, const Batch& batch);
 
 // Mean BCE over the samples, without gradients.

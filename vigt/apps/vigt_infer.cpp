@@ -3,6 +3,7 @@
 //   vigt-infer --config configs/paper.json --summary                   parameters per module, FLOPs
 //   vigt-infer --config C --weights W.safetensors --frame DIR --points pts.csv --out occ.csv
 //   vigt-infer --config C --weights W --frame DIR --bev-out bev.safetensors --grid-out grid.safetensors
+//   vigt-infer ... --device cuda                                       the network on the GPU
 //
 // --points: a CSV of ego-frame x,y,z per line; --out gets x,y,z,probability. --grid-out stores the
 // occupancy probability at the centres of the Occ3D grid (200 x 200 x 16 voxels of 0.4 m over the ROI).
@@ -16,6 +17,7 @@
 #include "autograd/ops/ops.h"
 #include "data/frame.h"
 #include "data/preprocess.h"
+#include "kernels/cuda/runtime.h"
 #include "tensor/safetensors.h"
 #include "vigt/apps/evaluation.h"
 #include "vigt/summary.h"
@@ -48,7 +50,7 @@ Tensor read_points_csv(const std::string& path) {
 
 int main(int argc, char** argv) {
   CLI::App app{"vigt-infer: BEV features and occupancy for one frame"};
-  std::string config_path, weights, frame_dir, points_path, out_path, bev_out, grid_out;
+  std::string config_path, weights, frame_dir, points_path, out_path, bev_out, grid_out, device_arg = "cpu";
   bool summary = false;
   int64_t threads = 0, chunk = 131072;
   app.add_option("--config", config_path, "model config")->required();
@@ -60,6 +62,8 @@ int main(int argc, char** argv) {
   app.add_option("--bev-out", bev_out, "save the BEV feature map [F, H, W] (safetensors)");
   app.add_option("--grid-out", grid_out, "save occupancy at the 200x200x16 Occ3D voxel centres (safetensors)");
   app.add_option("--threads", threads, "OpenMP threads");
+  app.add_option("--device", device_arg, "where the network runs: cpu or cuda (frame decoding and file output stay on the CPU)")
+      ->check(CLI::IsMember({"cpu", "cuda"}));
   app.add_option("--chunk", chunk, "query points decoded at once");
   CLI11_PARSE(app, argc, argv);
   try {
@@ -76,15 +80,20 @@ int main(int argc, char** argv) {
     std::unique_ptr<model::ViGT> loaded = apps::load_model(weights, config_path);  // official names or a vigt-train checkpoint
     model::ViGT& m = *loaded;
     m.eval();
+    const Device device = device_arg == "cuda" ? Device::cuda : Device::cpu;
+    if (device == Device::cuda) cuda::init();  // throws, saying why, without a GPU or without CUDA in this build
+    m.to(device);
     NoGradGuard no_grad;
     data::Frame frame = data::load_frame(frame_dir);
     model::CameraSet cams = apps::frame_cameras(frame, cfg.image_short_side);
+    for (Tensor& im : cams.images) im = to_device(im, device);
     Tensor bev = m.encode({cams});                                        // [1, F, H, W]
     if (!bev_out.empty()) save_safetensors(bev_out, {{"bev", select(bev, 0, 0)}});
-    auto occupancy = [&](const Tensor& q) {                              // [1, N, 3] -> [N]
+    auto occupancy = [&](const Tensor& q) {                              // [1, N, 3] on the host -> [N] on the host
+      const Tensor qd = to_device(q, device);
       std::vector<Tensor> parts;
-      for (int64_t s = 0; s < q.size(1); s += chunk) parts.push_back(select(m.occupancy(bev, narrow(q, 1, s, std::min(chunk, q.size(1) - s))), 0, 0));
-      return concat(parts, 0);
+      for (int64_t s = 0; s < q.size(1); s += chunk) parts.push_back(select(m.occupancy(bev, narrow(qd, 1, s, std::min(chunk, q.size(1) - s))), 0, 0));
+      return to_device(concat(parts, 0), Device::cpu);
     };
     if (!points_path.empty()) {
       Tensor q = read_points_csv(points_path);

@@ -3,6 +3,7 @@
 //   vigt-train --config configs/tiny.json --data synth:seed=1,scenes=64 --steps 1000 --seed 1 --out runs/tiny
 //   vigt-train --resume runs/tiny            (continues exactly where the last checkpoint left off)
 //   mpirun -np 4 vigt-train --config ...     (data parallel: docs/distributed.md)
+//   vigt-train --device cuda --config ...    (the model, the step and the optimizer on the GPU)
 //
 // The step reads straight down, as in llm.c: load the batch, forward + loss, zero the gradients,
 // backward, optimizer step. Everything a step draws at random is a function of (seed, step), and
@@ -34,6 +35,7 @@
 
 #include "autograd/engine.h"
 #include "autograd/ops/ops.h"
+#include "kernels/cuda/runtime.h"
 #include "nn/optim.h"
 #include "tensor/safetensors.h"
 #include "vigt/apps/checkpoint.h"
@@ -277,7 +279,7 @@ int main(int argc, char** argv) {
   int64_t batch_size = -1;
   CommOptions comm_options;
   double bucket_mb = 16;
-  std::string fault;
+  std::string fault, device_arg = "cpu";
   app.add_option("--config", config_path, "model + training config (configs/tiny.json)");
   app.add_option("--data", data_spec, "synth:seed=S,scenes=N[,res=R] or a folder of nuScenes-style frames");
   app.add_option("--steps", steps, "optimizer steps (default: the config's train.steps)");
@@ -286,6 +288,8 @@ int main(int argc, char** argv) {
   app.add_option("--resume", resume_dir, "continue the run in this folder from its last checkpoint");
   app.add_option("--init-weights", init_weights, "start from these weights (safetensors, official key names)");
   app.add_option("--threads", threads, "OpenMP threads (default: all cores)");
+  app.add_option("--device", device_arg, "where the model trains: cpu or cuda (the data pipeline and validation rendering stay on the CPU)")
+      ->check(CLI::IsMember({"cpu", "cuda"}));
   app.add_flag("--quiet", quiet, "no progress bar");
   app.add_option("--stop-after", stop_after, "stop as if interrupted once this step is reached (checkpoint, exit 130)");
   app.add_option("--batch-size", batch_size, "samples per rank and step (default: the config's train.batch_size)");
@@ -298,10 +302,14 @@ int main(int argc, char** argv) {
   std::unique_ptr<Communicator> comm;
   try {
     comm = make_communicator(comm_options);
+    const Device device = device_arg == "cuda" ? Device::cuda : Device::cpu;
     if (comm->device_buffers())
-      throw CollectiveError("--dist " + comm->backend() + " all-reduces GPU memory, but vigt-train trains on the CPU (the CUDA backend "
-                            "does not exist yet): use --dist mpi (or auto) for CPU ranks");
+      throw CollectiveError("--dist " + comm->backend() + " all-reduces GPU memory, but the data-parallel trainer reduces host gradients: "
+                            "use --dist mpi (or auto) for CPU ranks");
     const int rank = comm->rank(), world = comm->world_size();
+    if (device == Device::cuda && world > 1)
+      throw CollectiveError("--device cuda trains on one GPU; the data-parallel trainer reduces host gradients (run one rank, or --device cpu)");
+    if (device == Device::cuda) cuda::init();  // throws, saying why, where there is no GPU or no CUDA in this build
     const bool lead = rank == 0;  // the rank that writes the run folder and prints
     if (threads > 0) omp_set_num_threads(int(threads));
     std::string model_json, train_json;
@@ -351,6 +359,7 @@ int main(int argc, char** argv) {
       for (const auto& n : f.names()) w[n] = f.get(n);
       model.load_state_dict(w, init_weights);
     }
+    model.to(device);  // before the optimizer, whose moments live next to the parameters
     nn::AdamW optimizer(nn::decay_groups(model, tcfg.weight_decay), {tcfg.lr, tcfg.beta1, tcfg.beta2, tcfg.eps});
     const int64_t warmup = int64_t(std::llround(tcfg.warmup_fraction * double(tcfg.steps)));
     const nn::WarmupCosine schedule{tcfg.lr, tcfg.min_lr, warmup, tcfg.steps};
@@ -395,7 +404,8 @@ int main(int argc, char** argv) {
       std::fprintf(stderr, "vigt-train: %s, %lld parameters, data %s (%lld scenes, families:", mcfg.name.c_str(),
                    (long long)model.num_parameters(true), data_spec.c_str(), (long long)source->size());
       for (const auto& f : loader.families()) std::fprintf(stderr, " %s", f.c_str());
-      std::fprintf(stderr, "), %d threads, steps %lld..%lld\n", omp_get_max_threads(), (long long)start_step, (long long)tcfg.steps);
+      std::fprintf(stderr, "), %d threads, %s, steps %lld..%lld\n", omp_get_max_threads(),
+                   device == Device::cuda ? ("cuda: " + cuda::device_name()).c_str() : "cpu", (long long)start_step, (long long)tcfg.steps);
       if (world > 1)
         std::fprintf(stderr, "data parallel: %s, %d ranks, global batch %lld (%lld per rank), %zu gradient buckets of <= %.1f MiB\n",
                      comm->backend().c_str(), world, (long long)global_batch, (long long)(global_batch / world), reducer->buckets(), bucket_mb);

@@ -17,7 +17,9 @@ LogitField model_field(const model::ViGT& model, const Tensor& bev) {
     if (n == 0) return;
     NoGradGuard no_grad;
     Tensor q = from_buffer(points, {1, n, 3});
+    if (bev.device() != Device::cpu) q = to_device(q, bev.device());
     Tensor l = contiguous(model.decode(bev, q));  // [1, n]
+    if (l.device() != Device::cpu) l = to_device(l, Device::cpu);
     std::memcpy(logits, l.data<float>(), size_t(n) * sizeof(float));
   };
 }
@@ -25,7 +27,7 @@ LogitField model_field(const model::ViGT& model, const Tensor& bev) {
 namespace {
 
 std::vector<float> floats(const Tensor& t) {
-  Tensor c = contiguous_copy(cast(t.detach(), DType::f32));
+  Tensor c = contiguous_copy(cast(t.device() == Device::cpu ? t.detach() : to_device(t.detach(), Device::cpu), DType::f32));
   return std::vector<float>(c.data<float>(), c.data<float>() + c.numel());
 }
 
