@@ -18,7 +18,7 @@ if [ "${1:-}" = stage ]; then
   D=.devattn
   mkdir -p $D/bin $D/lib
   cp $B/tests/cuda/test_cuda_attention $B/tests/ops/test_ops $B/tests/cuda/test_cuda $B/tests/cuda/test_cuda_ops \
-     $B/tests/cuda/test_cuda_model $B/bench/bench_cuda_attention $B/bin/vigt-train $B/bin/vigt-infer $D/bin/ && strip $D/bin/*
+     $B/tests/cuda/test_cuda_model $B/bench/bench_cuda_attention $B/bin/vigt-train $B/bin/vigt-infer $B/bin/vigt-eval $D/bin/ && strip $D/bin/*
   for l in $(ldd $D/bin/* | awk '/=>/ {print $3}' | sort -u | grep -v -e libcublas -e libcuda.so); do cp -L "$l" $D/lib/; done
   cp -L /lib64/ld-linux-x86-64.so.2 $D/lib/
   # compute-sanitizer starts the target itself, with the device's own loader and glibc (newer than
@@ -57,8 +57,13 @@ if [[ $S == *model* ]]; then
   if [ -d nuscenes-sample ]; then  # the same weights on both devices: the occupancy of the Occ3D grid should agree
     "${run[@]}" bin/vigt-train --config "$ROOT/configs/micro.json" --data synth:seed=1,scenes=8 --steps 2 --seed 1 --quiet --out "$OUT/w" > /dev/null 2>&1
     for dev in cuda cpu; do
-      /usr/bin/time -f "%e s wall" "${run[@]}" bin/vigt-infer --config "$ROOT/configs/micro.json" --weights "$OUT/w/ckpt-00000002.safetensors" \
-        --frame nuscenes-sample --grid-out "$OUT/grid_$dev.safetensors" --device $dev --threads 8 2>&1 | tail -2; echo "vigt-infer --device $dev rc=$?"
+      t0=$(date +%s.%N); "${run[@]}" bin/vigt-infer --config "$ROOT/configs/micro.json" --weights "$OUT/w/ckpt-00000002.safetensors" \
+        --frame nuscenes-sample --grid-out "$OUT/grid_$dev.safetensors" --device $dev --threads 8 2>&1 | tail -2
+      echo "vigt-infer --device $dev rc=${PIPESTATUS[0]}, $(python3 -c "print(round($(date +%s.%N) - $t0, 2))") s wall"
+    done
+    for dev in cuda cpu; do
+      "${run[@]}" bin/vigt-eval --weights "$OUT/w/ckpt-00000002.safetensors" --data synth:seed=1,scenes=8 --rays 256 --max-frames 2 --device $dev \
+        --threads 8 --json "$OUT/eval_$dev.json" > "$OUT/eval_$dev.log" 2>&1; echo "vigt-eval --device $dev rc=$?"; grep -E "^\[" "$OUT/eval_$dev.log" | head -2
     done
     python3 -c "
 from safetensors.numpy import load_file; import numpy as np, sys

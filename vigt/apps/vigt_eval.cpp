@@ -17,6 +17,7 @@
 #include <sstream>
 
 #include "autograd/grad_mode.h"
+#include "kernels/cuda/runtime.h"
 #include "vigt/apps/evaluation.h"
 #include "vigt/eval/model_field.h"
 
@@ -24,7 +25,7 @@ using namespace vigt;
 
 int main(int argc, char** argv) {
   CLI::App app{"vigt-eval: AbsRel / Chamfer along LiDAR rays and F1 / IoU of binary voxels"};
-  std::string weights, data_spec, json_path, config_path, splits = "val,heldout", depth = "normalized", drop;
+  std::string weights, data_spec, json_path, config_path, splits = "val,heldout", depth = "normalized", drop, device_arg = "cpu";
   int64_t rays = 2048, threads = 0, max_frames = 0, chunk = 65536;
   double stop = 1e-4;
   bool plain = false, no_voxels = false, per_frame = false, zero_images = false;
@@ -40,6 +41,8 @@ int main(int argc, char** argv) {
   app.add_option("--max-frames", max_frames, "score at most this many frames (0 = all)");
   app.add_option("--drop-cameras", drop, "repeat with k non-front cameras removed, e.g. 1,3");
   app.add_option("--threads", threads, "OpenMP threads");
+  app.add_option("--device", device_arg, "where the network runs: cpu or cuda (rendering and metrics stay on the CPU)")
+      ->check(CLI::IsMember({"cpu", "cuda"}));
   app.add_flag("--plain", plain, "decode through ViGT::decode instead of the folded fast path");
   app.add_flag("--no-voxels", no_voxels, "skip the voxel metrics");
   app.add_flag("--per-frame", per_frame, "include per-frame rows in the JSON");
@@ -48,6 +51,9 @@ int main(int argc, char** argv) {
   try {
     if (threads > 0) omp_set_num_threads(int(threads));
     auto model = apps::load_model(weights, config_path);
+    const Device device = device_arg == "cuda" ? Device::cuda : Device::cpu;
+    if (device == Device::cuda) cuda::init();  // throws, saying why, without a GPU or without CUDA in this build
+    model->to(device);
     NoGradGuard no_grad;
     apps::EvalSource source(data_spec);
     std::vector<int64_t> idx = source.indices(splits);
@@ -76,6 +82,7 @@ int main(int argc, char** argv) {
         model::CameraSet cams = apps::frame_cameras(frame, model->config.image_short_side, drops[d]);
         if (zero_images)
           for (Tensor& im : cams.images) im = zeros(im.shape());
+        for (Tensor& im : cams.images) im = to_device(im, device);
         Tensor bev = model->encode({cams});
         eval::LogitField field = plain ? eval::model_field(*model, bev)
                                        : eval::folded_field(std::make_shared<eval::FoldedDecoder>(*model->decoder, bev));
