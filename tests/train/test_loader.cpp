@@ -33,6 +33,22 @@ TEST_CASE("loader/batches depend only on (seed, step); families are balanced") {
   CHECK(to_vector(other.queries) != to_vector(a.make(0).queries));
 }
 
+TEST_CASE("loader/several workers give the same batches in the same order, also after a jump") {
+  auto source = open_source("synth:seed=2,scenes=16");
+  TrainConfig cfg;
+  cfg.queries.positives = cfg.queries.negatives = 64;
+  BatchLoader one(*source, 28, cfg, 4), three(*source, 28, cfg, 4, 0, 1, 3);
+  // 0..4 in order (served from three threads), then a jump back to 2 (a resume) and on.
+  for (int64_t step : {0, 1, 2, 3, 4, 2, 3, 7}) {
+    CAPTURE(step);
+    const Batch x = three.get(step), y = one.make(step);
+    CHECK(to_vector(x.queries) == to_vector(y.queries));
+    CHECK(to_vector(x.labels) == to_vector(y.labels));
+    CHECK(to_vector(x.cameras[0].images[0]) == to_vector(y.cameras[0].images[0]));
+  }
+  CHECK_THROWS_WITH_AS(BatchLoader(*source, 28, cfg, 4, 0, 1, 0), doctest::Contains("workers must be >= 1"), std::invalid_argument);
+}
+
 TEST_CASE("loader/camera dropout drops only non-front cameras, deterministically") {
   auto source = open_source("synth:seed=2,scenes=4");
   TrainConfig cfg;

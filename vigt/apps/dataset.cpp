@@ -165,10 +165,11 @@ Batch to_device(Batch batch, Device device) {
 }
 
 BatchLoader::BatchLoader(const FrameSource& source, int64_t short_side, const TrainConfig& cfg, uint64_t seed, int64_t shard,
-                         int64_t shards)
-    : source_(source), short_side_(short_side), cfg_(cfg), seed_(seed), shard_(shard), shards_(shards) {
+                         int64_t shards, int64_t workers)
+    : source_(source), short_side_(short_side), cfg_(cfg), seed_(seed), shard_(shard), shards_(shards), workers_(workers) {
   if (shards < 1 || shard < 0 || shard >= shards)
     throw std::invalid_argument("BatchLoader: shard " + std::to_string(shard) + " of " + std::to_string(shards));
+  if (workers < 1) throw std::invalid_argument("BatchLoader: workers must be >= 1, got " + std::to_string(workers));
   std::map<std::string, std::vector<int64_t>> families;
   for (int64_t i : source.indices("train")) families[source.info(i).family].push_back(i);
   if (families.empty()) throw std::runtime_error("the data has no training samples");
@@ -179,7 +180,7 @@ BatchLoader::BatchLoader(const FrameSource& source, int64_t short_side, const Tr
 }
 
 BatchLoader::~BatchLoader() {
-  if (prefetch_.valid()) prefetch_.wait();
+  for (auto& [step, batch] : prefetch_) batch.wait();
 }
 
 Batch BatchLoader::make(int64_t step) const {
@@ -195,17 +196,22 @@ Batch BatchLoader::make(int64_t step) const {
 }
 
 Batch BatchLoader::get(int64_t step) {
+  if (!prefetch_.empty() && prefetch_.front().first != step) {  // not the next step (a jump): start over
+    for (auto& [s, batch] : prefetch_) batch.wait();
+    prefetch_.clear();
+  }
   Batch batch;
-  if (prefetched_step_ == step && prefetch_.valid()) batch = prefetch_.get();
-  else {
-    if (prefetch_.valid()) prefetch_.wait();
+  if (!prefetch_.empty()) {
+    batch = prefetch_.front().second.get();
+    prefetch_.pop_front();
+  } else {
     batch = make(step);
   }
-  prefetched_step_ = step + 1;
-  prefetch_ = std::async(std::launch::async, [this, next = step + 1] {
-    NoGradGuard no_grad;  // grad mode is per thread; data preparation records nothing anyway
-    return make(next);
-  });
+  for (int64_t next = prefetch_.empty() ? step + 1 : prefetch_.back().first + 1; next <= step + workers_; ++next)
+    prefetch_.emplace_back(next, std::async(std::launch::async, [this, next] {
+                             NoGradGuard no_grad;  // grad mode is per thread; data preparation records nothing anyway
+                             return make(next);
+                           }));
   return batch;
 }
 

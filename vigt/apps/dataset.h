@@ -4,6 +4,7 @@
 // what vigt-synth writes). Every sample is a pure function of (data spec, index), and every
 // training batch a pure function of (seed, step): that is what makes resume and determinism exact.
 #include <cstdint>
+#include <deque>
 #include <future>
 #include <memory>
 #include <string>
@@ -63,12 +64,16 @@ Batch to_device(Batch batch, Device device);
 // a scene of that family), prepared one step ahead on a background thread. With `shards` > 1 (data
 // parallelism) the global batch is shards * B and shard r draws its part of it, keys
 // s*(shards*B) + r*B + b: 2 shards of B see exactly the samples 1 shard of 2B sees.
+//
+// `workers` batches are prepared at once, each on its own thread (steps s+1 .. s+workers while step
+// s trains): a GPU step is shorter than one synthetic sample takes to render. Each batch is still
+// a pure function of its step, so the worker count changes no result.
 class BatchLoader {
  public:
   BatchLoader(const FrameSource& source, int64_t short_side, const TrainConfig& cfg, uint64_t seed, int64_t shard = 0,
-              int64_t shards = 1);
+              int64_t shards = 1, int64_t workers = 1);
   ~BatchLoader();
-  Batch get(int64_t step);  // blocks until step's batch is ready; prefetches step + 1
+  Batch get(int64_t step);  // blocks until step's batch is ready; prefetches the next `workers` steps
   Batch make(int64_t step) const;
   const std::vector<std::string>& families() const { return family_names_; }
 
@@ -80,8 +85,8 @@ class BatchLoader {
   int64_t shard_, shards_;
   std::vector<std::string> family_names_;
   std::vector<std::vector<int64_t>> by_family_;
-  int64_t prefetched_step_ = -1;
-  std::future<Batch> prefetch_;
+  int64_t workers_;
+  std::deque<std::pair<int64_t, std::future<Batch>>> prefetch_;  // (step, its batch), in step order
 };
 
 // The frames validation uses: the first `count` of `split`, or of train when there is none.

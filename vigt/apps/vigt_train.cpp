@@ -276,7 +276,7 @@ int main(int argc, char** argv) {
   int64_t steps = -1, threads = 0, stop_after = -1;
   uint64_t seed = 0;
   bool quiet = false;
-  int64_t batch_size = -1;
+  int64_t batch_size = -1, loader_workers = 0;
   CommOptions comm_options;
   double bucket_mb = 16;
   std::string fault, device_arg = "cpu";
@@ -292,6 +292,7 @@ int main(int argc, char** argv) {
       ->check(CLI::IsMember({"cpu", "cuda"}));
   app.add_flag("--quiet", quiet, "no progress bar");
   app.add_option("--stop-after", stop_after, "stop as if interrupted once this step is reached (checkpoint, exit 130)");
+  app.add_option("--loader-workers", loader_workers, "batches prepared in parallel ahead of the step (default: 1 on the CPU, 4 with --device cuda)");
   app.add_option("--batch-size", batch_size, "samples per rank and step (default: the config's train.batch_size)");
   app.add_option("--dist", comm_options.backend, "data parallelism: auto (mpi when launched by mpirun/srun), single, mpi, nccl");
   app.add_option("--comm-timeout", comm_options.timeout_s, "seconds a collective may wait for the other ranks before the job is ended");
@@ -391,7 +392,8 @@ int main(int argc, char** argv) {
 
     auto source = open_source(data_spec);
     const int64_t short_side = mcfg.image_short_side;
-    BatchLoader loader(*source, short_side, tcfg, seed, rank, world);
+    if (loader_workers <= 0) loader_workers = device == Device::cuda ? 4 : 1;
+    BatchLoader loader(*source, short_side, tcfg, seed, rank, world, loader_workers);
     const auto val = tcfg.val_every > 0 ? validation_samples(*source, short_side, tcfg, seed, tcfg.val_samples) : std::vector<TrainSample>{};
     std::vector<data::Frame> val_frames;  // the same scenes, for depth along their LiDAR rays
     if (tcfg.val_every > 0)
