@@ -67,3 +67,8 @@ if(VIGT_HAVE_CUDA)
   vigt_bench(bench_cuda_gemm SOURCES bench_cuda_gemm.cpp DEPS vigt_kernels_cuda)
   vigt_bench(bench_cuda_attention SOURCES bench_cuda_attention.cpp DEPS vigt_autograd vigt_kernels_cuda)
 endif()
+if(VIGT_HAVE_CUDA)
+  # The whole model on the GPU (paper forward, training steps), the CPU's tiny step beside it.
+  vigt_bench(bench_cuda_model SOURCES bench_cuda_model.cpp DEPS vigt_vigt vigt_kernels_cuda)
+  target_compile_definitions(bench_cuda_model PRIVATE VIGT_CONFIGS_DIR="${PROJECT_SOURCE_DIR}/configs")
+endif()

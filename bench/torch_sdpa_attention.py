@@ -1,8 +1,11 @@
 """torch.nn.functional.scaled_dot_product_attention forward + backward at the shapes of
 bench/bench_cuda_attention.cpp: the issue's baseline, run in the same device call as that benchmark.
-CUDA events around one forward + backward, warm-up excluded, median of 50. bf16 uses torch's default
-backend choice (cuDNN / flash on Hopper); f32 uses whatever torch picks for f32 (efficient or math).
-Prints one line per (dtype, shape): median microseconds and the backend torch reports when it can."""
+Two timings, warm-up excluded, medians: "per call" = CUDA events around one forward (+ backward), as
+bench_cuda_attention.cpp times ours (it includes Python's and autograd's host time between the
+kernels, which at these sizes is most of it); "back-to-back" = events around 20 calls in a row
+divided by 20, so the GPU queue stays full and the figure is the kernels' own time (the issue's
+cuDNN figures are of this kind). bf16 uses torch's default backend choice (cuDNN / flash on Hopper);
+f32 uses whatever torch picks for f32 (efficient or math)."""
 import statistics
 import sys
 
@@ -38,6 +41,16 @@ for dtype in (torch.bfloat16, torch.float32):
                 e1.record()
                 e1.synchronize()
                 times.append(e0.elapsed_time(e1) * 1e3)
+            chained = []
+            for _ in range(10):
+                e0, e1 = torch.cuda.Event(enable_timing=True), torch.cuda.Event(enable_timing=True)
+                e0.record()
+                for _ in range(20):
+                    step(mode == "fwd")
+                e1.record()
+                e1.synchronize()
+                chained.append(e0.elapsed_time(e1) * 1e3 / 20)
             print(f"torch_sdpa/{str(dtype).replace('torch.', '')}/{mode}/{b}x{h}x{lq}x{lk}x{d}: "
-                  f"median {statistics.median(times):.1f} us (min {min(times):.1f})", flush=True)
+                  f"per call median {statistics.median(times):.1f} us (min {min(times):.1f}), "
+                  f"back-to-back median {statistics.median(chained):.1f} us", flush=True)
 sys.exit(0)

@@ -534,9 +534,12 @@ void dispatch_simt_backward(const AttentionGradParams& g, void* di) {
   }
 }
 
-// The automatic variant takes the tensor cores for bf16 only: f32 stays exact (TF32 rounds the inputs
-// to 10 mantissa bits, ~5e-4 relative), so f32 results match the CPU's; TF32 is asked for by name.
-bool automatic_mma(const AttentionParams& p) { return p.dtype == DType::bf16 && attention_detail::mma_supports(p); }
+// The automatic variant takes the tensor cores for bf16, and for f32 only in the device's TF32 mode
+// (runtime.h, as f32 matmuls): otherwise f32 stays exact (TF32 rounds the inputs to 10 mantissa bits,
+// ~5e-4 relative), so f32 results match the CPU's; TF32 can also be asked for by name.
+bool automatic_mma(const AttentionParams& p) {
+  return (p.dtype == DType::bf16 || (p.dtype == DType::f32 && allow_tf32())) && attention_detail::mma_supports(p);
+}
 
 template <typename T>
 void row_dot(const AttentionGradParams& g, void* di) {

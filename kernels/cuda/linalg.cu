@@ -100,7 +100,7 @@ void gemm_f32(Tensor a, Tensor b, const Tensor& c, double beta, const Shape& bat
   p.trans_b = lb.trans;
   p.ldc = std::max<int64_t>(n, 1);
   p.beta = float(beta);
-  p.allow_tf32 = false;  // exact f32: CPU parity (gemm.h)
+  p.allow_tf32 = allow_tf32();  // off by default: exact f32, CPU parity (runtime.h)
   p.batch = inner;
   p.stride_a = ix.strides[0][pd - 1];
   p.stride_b = ix.strides[1][pd - 1];

@@ -2,6 +2,7 @@
 
 #include <cuda_runtime.h>
 
+#include <atomic>
 #include <mutex>
 #include <unordered_map>
 #include <vector>
@@ -108,6 +109,12 @@ void init() {
     register_cuda_tensor_ops({copy_strided, fill});
   });
 }
+
+namespace {
+std::atomic<bool> g_allow_tf32{false};
+}
+void set_allow_tf32(bool on) { g_allow_tf32 = on; }
+bool allow_tf32() { return g_allow_tf32; }
 
 DeviceAllocatorStats allocator_stats() {
   std::lock_guard<std::mutex> lock(pool().mutex);

@@ -29,6 +29,13 @@ void synchronize();
 struct DeviceAllocatorStats {
   size_t current_bytes = 0, peak_bytes = 0, cached_bytes = 0;
 };
+// The f32 math mode of the device (off by default, as torch's allow_tf32): when on, f32 matmuls
+// (and so linear and the convolutions' GEMMs) run on the TF32 tensor cores and f32 attention on
+// its mma variant: inputs rounded to 10 mantissa bits, f32 accumulation, ~1e-3 relative error
+// instead of ~K*eps. Off keeps every CUDA op within f32 rounding of the CPU (the parity tests).
+void set_allow_tf32(bool on);
+bool allow_tf32();
+
 DeviceAllocatorStats allocator_stats();
 void empty_cache();
 

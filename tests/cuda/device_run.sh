@@ -18,7 +18,7 @@ if [ "${1:-}" = stage ]; then
   D=.devattn
   mkdir -p $D/bin $D/lib
   cp $B/tests/cuda/test_cuda_attention $B/tests/ops/test_ops $B/tests/cuda/test_cuda $B/tests/cuda/test_cuda_ops \
-     $B/tests/cuda/test_cuda_model $B/bench/bench_cuda_attention $B/bin/vigt-train $B/bin/vigt-infer $B/bin/vigt-eval $D/bin/ && strip $D/bin/*
+     $B/tests/cuda/test_cuda_model $B/bench/bench_cuda_attention $B/bench/bench_cuda_model $B/bin/vigt-train $B/bin/vigt-infer $B/bin/vigt-eval $D/bin/ && strip $D/bin/*
   for l in $(ldd $D/bin/* | awk '/=>/ {print $3}' | sort -u | grep -v -e libcublas -e libcuda.so); do cp -L "$l" $D/lib/; done
   cp -L /lib64/ld-linux-x86-64.so.2 $D/lib/
   # compute-sanitizer starts the target itself, with the device's own loader and glibc (newer than
@@ -38,16 +38,16 @@ cub=$(find / -name libcublas.so.13 -not -path '/proc/*' 2>/dev/null | head -1)
 LP=$PWD/lib:$(dirname "${cub:-/nonexistent/x}"):${LD_LIBRARY_PATH:-}:/usr/local/nvidia/lib64:/usr/lib/x86_64-linux-gnu
 run=(./lib/ld-linux-x86-64.so.2 --library-path "$LP")  # an array: timeout cannot run a shell function
 nvidia-smi -L
-S=${STAGES:-tests model bench torch san}
+S=${STAGES:-tests model bench mbench torch san}
 summ() { grep -E "^\[doctest\] (test cases|assertions)" "$1"; grep -E "ERROR|FAILED" "$1" | cut -c1-300 | awk '!seen[substr($0,1,100)]++' | head -"${2:-30}"; }
-if [[ $S == *tests* ]]; then
+if [[ " $S " == *" tests "* ]]; then
   timeout "${T1:-150}" "${run[@]}" bin/test_cuda_attention > "$OUT/attn.log" 2>&1; echo "test_cuda_attention rc=$?"; summ "$OUT/attn.log" 40
   timeout "${T2:-240}" "${run[@]}" bin/test_ops -tc='op/*/cuda,harness/cuda*' > "$OUT/ops.log" 2>&1; echo "test_ops op/*/cuda (with the strided pass) rc=$?"; summ "$OUT/ops.log"
   echo "--- failing test cases:"; grep "^TEST CASE:" "$OUT/ops.log" | awk '{print $3}' | sort | uniq -c
   timeout "${T3:-120}" "${run[@]}" bin/test_cuda > "$OUT/cuda.log" 2>&1; echo "test_cuda rc=$?"; summ "$OUT/cuda.log" 10
   timeout "${T4:-240}" "${run[@]}" bin/test_cuda_ops > "$OUT/ops_large.log" 2>&1; echo "test_cuda_ops (large) rc=$?"; summ "$OUT/ops_large.log"
 fi
-if [[ $S == *model* ]]; then
+if [[ " $S " == *" model "* ]]; then
   VIGT_CONFIGS_DIR=$ROOT/configs timeout "${T9:-150}" "${run[@]}" bin/test_cuda_model > "$OUT/model.log" 2>&1; echo "test_cuda_model rc=$?"; summ "$OUT/model.log" 20
   grep -E "MESSAGE|loss cpu|worst gradient|device memory" -A1 "$OUT/model.log" | grep -v "^--" | head -20
   for dev in cuda cpu; do  # the same 30 steps on each device: the loss curves should agree closely
@@ -79,23 +79,32 @@ for k in (0, 9, 19, 29):
         print(f"step {k}: loss cuda {c['cuda'][k]['loss']:.6f} cpu {c['cpu'][k]['loss']:.6f}  step time cuda {c['cuda'][k]['time_s']*1e3:.1f} ms cpu {c['cpu'][k]['time_s']*1e3:.1f} ms")
 PY
 fi
-if [[ $S == *bench* ]]; then
+if [[ " $S " == *" bench "* ]]; then
   timeout "${T5:-240}" "${run[@]}" bin/bench_cuda_attention --benchmark_repetitions="${REPS:-5}" --benchmark_report_aggregates_only=true \
     --benchmark_out="$OUT/bench.json" --benchmark_out_format=json > "$OUT/bench.log" 2>&1; echo "bench rc=$?"
   grep -E "_median|ERROR|skipped" "$OUT/bench.log" | sed 's/ \+/ /g' | cut -c1-160
 fi
-if [[ $S == *torch* ]]; then
+if [[ " $S " == *" mbench "* ]]; then
+  VIGT_CONFIGS_DIR=$ROOT/configs timeout "${T11:-240}" "${run[@]}" bin/bench_cuda_model --benchmark_out="$OUT/bench_model.json" --benchmark_out_format=json \
+    > "$OUT/bench_model.log" 2>&1; echo "bench_cuda_model rc=$?"
+  grep -E "^(paper|tiny|cpu)/|ERROR" "$OUT/bench_model.log" | sed 's/ \+/ /g' | cut -c1-160
+fi
+if [[ " $S " == *" torch "* ]]; then
   if python3 -c "import torch" 2>/dev/null; then
     timeout "${T6:-180}" python3 torch_sdpa_attention.py > "$OUT/torch.log" 2>&1; echo "torch rc=$?"; tail -12 "$OUT/torch.log"
   else
     echo "no torch on this machine: torch SDPA baseline skipped"
   fi
 fi
-if [[ $S == *san* ]]; then
+if [[ " $S " == *" san "* ]]; then
   CS=$(command -v compute-sanitizer || find / -name compute-sanitizer -type f -not -path '/proc/*' 2>/dev/null | head -1)
   export LD_LIBRARY_PATH=$PWD/lib-extra:$(dirname "${cub:-/nonexistent/x}"):${LD_LIBRARY_PATH:-}
   timeout "${T7:-200}" "$CS" --tool memcheck --error-exitcode 9 bin/test_cuda_attention > "$OUT/san_attn.log" 2>&1; echo "memcheck test_cuda_attention rc=$?"
   grep -E "ERROR SUMMARY|^\[doctest\] test cases" "$OUT/san_attn.log"
+  for t in test_cuda_model test_cuda; do
+    VIGT_CONFIGS_DIR=$ROOT/configs timeout "${T12:-150}" "$CS" --tool memcheck --error-exitcode 9 bin/$t > "$OUT/san_$t.log" 2>&1; echo "memcheck $t rc=$?"
+    grep -E "ERROR SUMMARY|^\[doctest\] test cases" "$OUT/san_$t.log"
+  done
   timeout "${T8:-240}" "$CS" --tool racecheck --error-exitcode 9 bin/test_ops \
     -tc='op/attention_fused/cuda,op/attention_qkv/cuda,op/attention/cuda,op/sum/cuda,op/max/cuda,op/softmax/cuda,op/layer_norm/cuda,op/matmul/cuda,op/var/cuda' \
     > "$OUT/race_ops.log" 2>&1

@@ -2,6 +2,7 @@
 // training draws rig families equally often, and camera dropout keeps the front camera.
 #include <doctest/doctest.h>
 
+#include <algorithm>
 #include <map>
 
 #include "vigt/apps/dataset.h"
@@ -67,7 +68,22 @@ TEST_CASE("loader/camera dropout drops only non-front cameras, deterministically
   CHECK(dropped < 8 * int64_t(f.cameras.size() - 1));
 }
 
+TEST_CASE("loader/family=F trains on one rig family only") {
+  auto all = open_source("synth:seed=2,scenes=32"), one = open_source("synth:seed=2,scenes=32,family=av2_7");
+  REQUIRE(one->size() == all->size());
+  const auto train = one->indices("train");
+  REQUIRE(!train.empty());
+  for (int64_t i : train) CHECK(one->info(i).family == "av2_7");
+  for (int64_t i : all->indices("train"))  // every av2_7 training scene is still there, no other
+    CHECK((all->info(i).family == "av2_7") == (std::find(train.begin(), train.end(), i) != train.end()));
+  TrainConfig cfg;
+  cfg.queries.positives = cfg.queries.negatives = 16;
+  BatchLoader loader(*one, 28, cfg, 1);
+  CHECK(loader.families() == std::vector<std::string>{"av2_7"});
+}
+
 TEST_CASE("loader/bad data specs are explained") {
-  CHECK_THROWS_WITH_AS(open_source("synth:seed=1,scenez=2"), doctest::Contains("keys: seed, scenes, res"), std::invalid_argument);
+  CHECK_THROWS_WITH_AS(open_source("synth:seed=1,scenez=2"), doctest::Contains("keys: seed, scenes, res, family"), std::invalid_argument);
+  CHECK_THROWS_WITH_AS(open_source("synth:seed=1,family=kitti"), doctest::Contains("bad or unknown setting 'family=kitti'"), std::invalid_argument);
   CHECK_THROWS_WITH_AS(open_source("/no/such/folder"), doctest::Contains("/no/such/folder: no such folder"), std::runtime_error);
 }

@@ -35,12 +35,15 @@ uint64_t mix(uint64_t a, uint64_t b) {
 
 class SynthSource final : public FrameSource {
  public:
-  SynthSource(uint64_t seed, int64_t scenes, synth::SynthConfig config) : seed_(seed), scenes_(scenes), config_(config) {
+  SynthSource(uint64_t seed, int64_t scenes, synth::SynthConfig config, std::string family)
+      : seed_(seed), scenes_(scenes), config_(config), family_(std::move(family)) {
     config_.ground_truth = synth::SynthConfig::GroundTruth::never;  // training needs LiDAR, not voxels
   }
   int64_t size() const override { return scenes_; }
   SampleInfo info(int64_t i) const override {
-    return {synth::scene_name(i), synth::family_name(synth::family_of(i)), synth::split_name(synth::split_of(i))};
+    SampleInfo s{synth::scene_name(i), synth::family_name(synth::family_of(i)), synth::split_name(synth::split_of(i))};
+    if (!family_.empty() && s.family != family_) s.split = "excluded";  // family=F: the other families' scenes are in no split
+    return s;
   }
   data::Frame frame(int64_t i) const override { return synth::generate_sample(seed_, i, config_).frame; }
 
@@ -48,6 +51,7 @@ class SynthSource final : public FrameSource {
   uint64_t seed_;
   int64_t scenes_;
   synth::SynthConfig config_;
+  std::string family_;
 };
 
 class FolderSource final : public FrameSource {
@@ -92,6 +96,7 @@ std::unique_ptr<FrameSource> open_source(const std::string& spec) {
     uint64_t seed = 0;
     int64_t scenes = 64;
     synth::SynthConfig config;
+    std::string family;  // empty: every family
     std::string rest = spec.substr(6);
     size_t pos = 0;
     while (pos < rest.size()) {
@@ -105,14 +110,15 @@ std::unique_ptr<FrameSource> open_source(const std::string& spec) {
         if (key == "seed") seed = std::stoull(value);
         else if (key == "scenes") scenes = std::stoll(value);
         else if (key == "res") config.image_short_side = std::stoi(value);
+        else if (key == "family") family = synth::family_name(synth::family_from_name(value));
         else throw std::invalid_argument("unknown key");
       } catch (const std::exception&) {
-        throw std::invalid_argument("--data " + spec + ": bad or unknown setting '" + item + "' (keys: seed, scenes, res)");
+        throw std::invalid_argument("--data " + spec + ": bad or unknown setting '" + item + "' (keys: seed, scenes, res, family)");
       }
     }
     if (scenes < 1) throw std::invalid_argument("--data " + spec + ": scenes must be >= 1");
     config.validate();
-    return std::make_unique<SynthSource>(seed, scenes, config);
+    return std::make_unique<SynthSource>(seed, scenes, config, family);
   }
   if (!fs::exists(spec)) throw std::runtime_error("--data " + spec + ": no such folder (use a folder of frames or synth:seed=S,scenes=N)");
   return std::make_unique<FolderSource>(spec);

@@ -33,7 +33,8 @@ class FrameSource {
   std::vector<int64_t> indices(const std::string& split) const;
 };
 
-// "synth:seed=S,scenes=N[,res=R]" or a folder; throws naming the spec when it is neither.
+// "synth:seed=S,scenes=N[,res=R][,family=F]" (family: only that rig family's scenes are in a split) or
+// a folder; throws naming the spec when it is neither.
 std::unique_ptr<FrameSource> open_source(const std::string& spec);
 
 // One training example: the cameras preprocessed for the network and the queries with labels.

@@ -64,6 +64,8 @@ int main(int argc, char** argv) {
   app.add_option("--threads", threads, "OpenMP threads");
   app.add_option("--device", device_arg, "where the network runs: cpu or cuda (frame decoding and file output stay on the CPU)")
       ->check(CLI::IsMember({"cpu", "cuda"}));
+  bool tf32 = false;
+  app.add_flag("--tf32", tf32, "with --device cuda: f32 matmuls, convolutions and attention on the TF32 tensor cores (~1e-3 relative)");
   app.add_option("--chunk", chunk, "query points decoded at once");
   CLI11_PARSE(app, argc, argv);
   try {
@@ -82,6 +84,8 @@ int main(int argc, char** argv) {
     m.eval();
     const Device device = device_arg == "cuda" ? Device::cuda : Device::cpu;
     if (device == Device::cuda) cuda::init();  // throws, saying why, without a GPU or without CUDA in this build
+    if (tf32 && device != Device::cuda) throw std::invalid_argument("--tf32 needs --device cuda");
+    if (tf32) cuda::set_allow_tf32(true);
     m.to(device);
     NoGradGuard no_grad;
     data::Frame frame = data::load_frame(frame_dir);

@@ -281,7 +281,7 @@ int main(int argc, char** argv) {
   double bucket_mb = 16;
   std::string fault, device_arg = "cpu";
   app.add_option("--config", config_path, "model + training config (configs/tiny.json)");
-  app.add_option("--data", data_spec, "synth:seed=S,scenes=N[,res=R] or a folder of nuScenes-style frames");
+  app.add_option("--data", data_spec, "synth:seed=S,scenes=N[,res=R][,family=F] or a folder of nuScenes-style frames");
   app.add_option("--steps", steps, "optimizer steps (default: the config's train.steps)");
   app.add_option("--seed", seed, "seed of the initialisation and of every random draw");
   app.add_option("--out", out_dir, "run folder (config, metrics.jsonl, checkpoints, summary)");
@@ -290,6 +290,8 @@ int main(int argc, char** argv) {
   app.add_option("--threads", threads, "OpenMP threads (default: all cores)");
   app.add_option("--device", device_arg, "where the model trains: cpu or cuda (the data pipeline and validation rendering stay on the CPU)")
       ->check(CLI::IsMember({"cpu", "cuda"}));
+  bool tf32 = false;
+  app.add_flag("--tf32", tf32, "with --device cuda: f32 matmuls, convolutions and attention on the TF32 tensor cores (~1e-3 relative)");
   app.add_flag("--quiet", quiet, "no progress bar");
   app.add_option("--stop-after", stop_after, "stop as if interrupted once this step is reached (checkpoint, exit 130)");
   app.add_option("--loader-workers", loader_workers, "batches prepared in parallel ahead of the step (default: 1 on the CPU, 4 with --device cuda)");
@@ -311,6 +313,8 @@ int main(int argc, char** argv) {
     if (device == Device::cuda && world > 1)
       throw CollectiveError("--device cuda trains on one GPU; the data-parallel trainer reduces host gradients (run one rank, or --device cpu)");
     if (device == Device::cuda) cuda::init();  // throws, saying why, where there is no GPU or no CUDA in this build
+    if (tf32 && device != Device::cuda) throw std::invalid_argument("--tf32 needs --device cuda");
+    if (tf32) cuda::set_allow_tf32(true);
     const bool lead = rank == 0;  // the rank that writes the run folder and prints
     if (threads > 0) omp_set_num_threads(int(threads));
     std::string model_json, train_json;

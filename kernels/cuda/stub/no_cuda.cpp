@@ -30,6 +30,10 @@ bool available() { return false; }
 std::string device_name(int) { no_cuda("device_name"); }
 void init() { no_cuda("cuda::init"); }
 void synchronize() { no_cuda("cuda::synchronize"); }
+void set_allow_tf32(bool on) {
+  if (on) no_cuda("cuda::set_allow_tf32");
+}
+bool allow_tf32() { return false; }
 DeviceAllocatorStats allocator_stats() { return {}; }
 void empty_cache() {}
 void check(int status, const char* call, const char* file, int line) {

@@ -367,4 +367,7 @@ inline unsigned grid_for(int64_t n, int threads = kThreads) {
   return unsigned(blocks < 1 ? 1 : (blocks > 65536 ? 65536 : blocks));
 }
 }  // namespace vigt::cuda::detail
+namespace vigt::emucuda {
+inline bool allow_tf32() { return false; }  // runtime.h's math mode: the emulated tests ask for variants by name
+}  // namespace vigt::emucuda
 #define VIGT_CUDA_CHECK(x) ((void)0)
