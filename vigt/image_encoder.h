@@ -2,6 +2,7 @@
 // The image encoder: a DINOv2 ViT/14 (MoGe's copy) with ViGT's two learned CLS tokens.
 // Names match the official state dict under "model.encoder.cam_encoder." (vigt-reference.md 2.2).
 #include <memory>
+#include <mutex>
 #include <vector>
 
 #include "nn/layers.h"
@@ -34,12 +35,26 @@ class Backbone : public nn::Module {
   Backbone(const BackboneConfig& c, Generator& gen);
   // The learned position embedding resampled for an h0 x w0 patch grid: [1 + h0*w0, E]
   // (row 0 = the CLS slot). Bicubic with scale factor ((h0 + offset)/M, (w0 + offset)/M).
+  // Cached per grid size while no graph goes through it (no-grad mode, or pos_embed frozen) and
+  // pos_embed is unchanged (same storage, same version): inference resamples once per image size,
+  // not once per forward (the resample is 41 % of the official forward's GPU time).
   Tensor interpolate_pos_encoding(int64_t h0, int64_t w0) const;
   BackboneConfig config;
   std::shared_ptr<nn::Conv2d> patch_embed;  // registered as "patch_embed.proj"
   Tensor cls_token, pos_embed, mask_token;  // cls_token and mask_token: unused by ViGT, frozen
   std::shared_ptr<nn::ModuleList<VitBlock>> blocks;
   std::shared_ptr<nn::LayerNorm> norm;
+
+ private:
+  Tensor resample_pos_encoding(int64_t h0, int64_t w0) const;
+  struct PosCache {
+    int64_t h0 = -1, w0 = -1;
+    const void* data = nullptr;  // pos_embed's storage and version when `value` was made
+    uint64_t version = 0;
+    Tensor value;
+  };
+  mutable std::mutex pos_cache_mutex_;
+  mutable std::vector<PosCache> pos_cache_;  // one entry per grid size seen (a handful: one per camera size)
 };
 
 struct CameraTaps {

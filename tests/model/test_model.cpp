@@ -125,3 +125,30 @@ TEST_CASE("model/camera-slot embedding: off keeps the release's keys; on, the sl
   CameraSet bad{{a, b}, 0, {0, ViGT::kMaxCameraSlots}};
   CHECK_THROWS_WITH_AS(slotted.encode({bad}), doctest::Contains("outside"), std::invalid_argument);
 }
+
+TEST_CASE("model/the resampled position embedding is cached per grid size, only outside training, and follows the weights") {
+  const ViGTConfig cfg = ViGTConfig::from_file(config_path("micro"));
+  ViGT m(cfg, 2);
+  const Backbone& bb = *m.cam_encoder->backbone;
+  const int64_t M = cfg.backbone.pos_grid();
+  const int64_t h0 = M + 1, w0 = M + 3;  // not the base grid: a real bicubic resample
+  {
+    NoGradGuard no_grad;
+    const Tensor a = bb.interpolate_pos_encoding(h0, w0), again = bb.interpolate_pos_encoding(h0, w0);
+    CHECK(a.raw_data() == again.raw_data());  // the cached tensor itself
+    const Tensor other = bb.interpolate_pos_encoding(h0 + 1, w0);
+    CHECK(other.size(0) == 1 + (h0 + 1) * w0);
+    CHECK(bb.interpolate_pos_encoding(h0, w0).raw_data() == a.raw_data());  // both sizes stay cached
+    // An optimizer step (any in-place change, which bumps the version) invalidates it.
+    const std::vector<double> before = to_vector(a);
+    copy_into(m.cam_encoder->backbone->pos_embed, m.cam_encoder->backbone->pos_embed * 2.0);
+    const Tensor b = bb.interpolate_pos_encoding(h0, w0);
+    CHECK(b.raw_data() != a.raw_data());
+    const std::vector<double> after = to_vector(b);
+    for (size_t i = 0; i < after.size(); i += 97) CHECK(after[i] == doctest::Approx(2 * before[i]).epsilon(1e-6));
+  }
+  // With gradients on, the resample is part of the graph: recomputed every time, and it has a grad_fn.
+  const Tensor t1 = bb.interpolate_pos_encoding(h0, w0), t2 = bb.interpolate_pos_encoding(h0, w0);
+  CHECK(t1.raw_data() != t2.raw_data());
+  CHECK(t1.requires_grad());
+}
