@@ -24,6 +24,7 @@
 
 #include "autograd/ops/ops.h"
 #include "kernels/cuda/attention.h"
+#include "cuda_timing.h"
 #include "kernels/cuda/runtime.h"
 #include "tensor/random.h"
 
@@ -41,34 +42,12 @@ struct Dims {
   }
 };
 
-bool gpu_ready(benchmark::State& state) {
-  if (!cuda::available()) {
-    state.SkipWithError("no CUDA device on this machine");
-    return false;
-  }
-  cuda::init();
-  return true;
-}
+using bench::gpu_ready;
 
 // Times `body` (enqueues GPU work) with events, one call per iteration.
 template <typename F>
 void time_loop(benchmark::State& state, F body) {
-  for (int w = 0; w < kWarmup; ++w) body();
-  cuda::synchronize();
-  cudaEvent_t e0, e1;
-  VIGT_CUDA_CHECK(cudaEventCreate(&e0));
-  VIGT_CUDA_CHECK(cudaEventCreate(&e1));
-  for (auto _ : state) {
-    VIGT_CUDA_CHECK(cudaEventRecord(e0));
-    body();
-    VIGT_CUDA_CHECK(cudaEventRecord(e1));
-    VIGT_CUDA_CHECK(cudaEventSynchronize(e1));
-    float ms = 0;
-    VIGT_CUDA_CHECK(cudaEventElapsedTime(&ms, e0, e1));
-    state.SetIterationTime(double(ms) * 1e-3);
-  }
-  cudaEventDestroy(e0);
-  cudaEventDestroy(e1);
+  bench::time_cuda(state, kWarmup, body);
 }
 
 void set_flops(benchmark::State& state, const Dims& s, bool bwd) {

@@ -11,13 +11,13 @@
 // and queries uniform in the ROI, labels 0/1 alternating (the time does not depend on the values).
 // Counter peak_mib is the caching allocator's peak device memory during the benchmark.
 #include <benchmark/benchmark.h>
-#include <cuda_runtime.h>
 
 #include <chrono>
 #include <string>
 
 #include "autograd/engine.h"
 #include "autograd/ops/ops.h"
+#include "cuda_timing.h"
 #include "kernels/cuda/runtime.h"
 #include "nn/optim.h"
 #include "tensor/random.h"
@@ -32,14 +32,7 @@ std::string configs_dir() {
   return env ? env : VIGT_CONFIGS_DIR;
 }
 
-bool gpu_ready(benchmark::State& state) {
-  if (!cuda::available()) {
-    state.SkipWithError("no CUDA device on this machine");
-    return false;
-  }
-  cuda::init();
-  return true;
-}
+using bench::gpu_ready;
 
 struct Inputs {
   std::vector<model::CameraSet> cameras;  // per sample
@@ -70,31 +63,17 @@ Inputs random_inputs(const model::ViGTConfig& cfg, int64_t batch, int64_t cams, 
 // Times `body` with events (GPU) or the wall clock (CPU), one call per iteration, after `warmup` calls.
 template <typename F>
 void time_loop(benchmark::State& state, Device device, int warmup, F body) {
-  for (int w = 0; w < warmup; ++w) body();
-  if (device == Device::cuda) cuda::synchronize();
-  cudaEvent_t e0 = nullptr, e1 = nullptr;
   if (device == Device::cuda) {
-    VIGT_CUDA_CHECK(cudaEventCreate(&e0));
-    VIGT_CUDA_CHECK(cudaEventCreate(&e1));
+    bench::time_cuda(state, warmup, body);
+    state.counters["peak_mib"] = double(cuda::allocator_stats().peak_bytes) / double(1 << 20);
+    return;
   }
+  for (int w = 0; w < warmup; ++w) body();
   for (auto _ : state) {
-    if (device == Device::cuda) {
-      VIGT_CUDA_CHECK(cudaEventRecord(e0));
-      body();
-      VIGT_CUDA_CHECK(cudaEventRecord(e1));
-      VIGT_CUDA_CHECK(cudaEventSynchronize(e1));
-      float ms = 0;
-      VIGT_CUDA_CHECK(cudaEventElapsedTime(&ms, e0, e1));
-      state.SetIterationTime(double(ms) * 1e-3);
-    } else {
-      const auto t0 = std::chrono::steady_clock::now();
-      body();
-      state.SetIterationTime(std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
-    }
+    const auto t0 = std::chrono::steady_clock::now();
+    body();
+    state.SetIterationTime(std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
   }
-  if (e0) cudaEventDestroy(e0);
-  if (e1) cudaEventDestroy(e1);
-  if (device == Device::cuda) state.counters["peak_mib"] = double(cuda::allocator_stats().peak_bytes) / double(1 << 20);
 }
 
 void forward(benchmark::State& state, const std::string& config, bool tf32, int64_t cams, int64_t points) {
