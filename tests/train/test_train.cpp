@@ -10,8 +10,10 @@
 #include <cstdlib>
 #include <filesystem>
 #include <fstream>
+#include <iterator>
 #include <nlohmann/json.hpp>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "vigt/apps/checkpoint.h"
@@ -31,6 +33,14 @@ fs::path fresh_dir(const std::string& name) {
 int run(const std::string& args) {
   const std::string cmd = std::string(VIGT_TRAIN_BIN) + " --quiet " + args + " > /dev/null 2>&1";
   return std::system(cmd.c_str());
+}
+
+// rc and everything the binary printed (stdout and stderr).
+std::pair<int, std::string> run_capture(const std::string& args, const fs::path& log) {
+  const std::string cmd = std::string(VIGT_TRAIN_BIN) + " --quiet " + args + " > " + log.string() + " 2>&1";
+  const int rc = std::system(cmd.c_str());
+  std::ifstream in(log);
+  return {rc, std::string(std::istreambuf_iterator<char>(in), {})};
 }
 
 std::string base_args(const fs::path& out, int steps, int threads) {
@@ -147,5 +157,18 @@ TEST_CASE("train/clear errors for bad arguments") {
   CHECK(run("--config /nonexistent.json --data " + kData + " --out " + d.string()) != 0);
   CHECK(run("--config " + std::string(VIGT_CONFIGS_DIR) + "/micro.json --data synth:seed=1,scens=3 --out " + d.string()) != 0);
   CHECK(run("--resume " + d.string()) != 0);  // nothing to resume
+  const fs::path log = fs::temp_directory_path() / ("vigt_test_train_bad_" + std::to_string(::getpid()) + ".log");
+  {
+    const auto [rc, out] = run_capture(base_args(d, 1, 1) + " --tf32", log);
+    CHECK(rc != 0);
+    CHECK(out.find("--tf32 needs --device cuda") != std::string::npos);
+  }
+  CHECK(run(base_args(d, 1, 1) + " --device tpu") != 0);
+  {
+    // Where there is no GPU (CI) or no CUDA in the build, --device cuda says so; on a GPU it trains.
+    const auto [rc, out] = run_capture(base_args(d, 1, 1) + " --device cuda", log);
+    if (rc != 0) CHECK_MESSAGE(out.find("CUDA") != std::string::npos, out);
+  }
+  fs::remove(log);
   fs::remove_all(d);
 }
