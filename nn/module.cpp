@@ -123,7 +123,7 @@ void Module::load_state_dict(const std::map<std::string, Tensor>& state, const s
   NoGradGuard no_grad;
   for (const auto& [name, t] : state) {
     const Tensor& dst = own.at(name);
-    copy_into(dst, t.device() == dst.device() ? t : to_device(t, dst.device()));
+    copy_into(dst, on_device(t, dst.device()));
   }
 }
 

@@ -161,7 +161,7 @@ Tensor from_vector(const std::vector<double>& values, const Shape& shape, DType 
 }
 
 std::vector<double> to_vector(const Tensor& t) {
-  Tensor c = cast(t.device() == Device::cpu ? t : to_device(t, Device::cpu), DType::f64);
+  Tensor c = cast(on_device(t, Device::cpu), DType::f64);
   const double* p = c.data<double>();
   return std::vector<double>(p, p + c.numel());
 }
@@ -300,6 +300,8 @@ Tensor cast(const Tensor& t, DType dtype) {
   copy_into(out, t);
   return out;
 }
+
+Tensor on_device(const Tensor& t, Device device) { return t.device() == device ? t : to_device(t, device); }
 
 Tensor to_device(const Tensor& t, Device device) {
   Tensor src = t.device() == Device::cpu ? contiguous_copy(t) : t;

@@ -142,6 +142,8 @@ void copy_into(const Tensor& dst, const Tensor& src);
 Tensor contiguous_copy(const Tensor& t);
 Tensor cast(const Tensor& t, DType dtype);       // always a new tensor
 Tensor to_device(const Tensor& t, Device device);  // always a new tensor
+// `t` itself when already on `device`, else to_device (no copy on the path that needs none).
+Tensor on_device(const Tensor& t, Device device);
 // Sets every element to `value`. Bumps the version.
 void fill(const Tensor& t, double value);
 

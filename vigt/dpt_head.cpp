@@ -27,7 +27,7 @@ Tensor sincos_uv_embedding(int64_t channels, int64_t h, int64_t w, double aspect
         p[(3 * quarter + k) * h * w + at] = std::cos(v * omega);
       }
   }
-  return device == Device::cpu ? pe : to_device(pe, device);
+  return on_device(pe, device);
 }
 
 ResidualConvUnit::ResidualConvUnit(int64_t f, Generator& gen) {

@@ -25,7 +25,7 @@ Tensor ImplicitDecoder::normalize_queries(const Tensor& queries) const {
   Tensor lo = from_vector({roi_min[0], roi_min[1], roi_min[2]}, {3}, queries.dtype());
   Tensor hi = from_vector({roi_max[0], roi_max[1], roi_max[2]}, {3}, queries.dtype());
   if (queries.dtype() == DType::f64) { lo = cast(cast(lo, DType::f32), DType::f64); hi = cast(cast(hi, DType::f32), DType::f64); }
-  if (queries.device() != Device::cpu) { lo = to_device(lo, queries.device()); hi = to_device(hi, queries.device()); }
+  lo = on_device(lo, queries.device()), hi = on_device(hi, queries.device());
   return clamp((queries - lo) / (hi - lo), 0.0, 1.0);                                  // [B, N, 3]
 }
 

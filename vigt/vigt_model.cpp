@@ -36,8 +36,14 @@ Tensor ViGT::pad_sequences(const std::vector<Tensor>& seqs, Tensor* key_padding_
     }
     rows.push_back(s);
   }
-  if (key_padding_mask) *key_padding_mask = padded ? to_device(mask, seqs[0].device()) : Tensor();
+  if (key_padding_mask) *key_padding_mask = padded ? on_device(mask, seqs[0].device()) : Tensor();
   return stack(rows, 0);                                          // [B, Lmax, E]
+}
+
+CameraSet CameraSet::to(Device device) const {
+  CameraSet s = *this;
+  for (Tensor& im : s.images) im = on_device(im, device);
+  return s;
 }
 
 CameraSet CameraSet::from_stacked(const Tensor& images, int64_t front_index) {
@@ -92,7 +98,7 @@ Tensor ViGT::encode(const std::vector<CameraSet>& batch, EncodeTrace* trace) con
           throw std::invalid_argument("ViGT::encode: camera slot " + std::to_string(s.slots[c]) + " outside [0, " + std::to_string(kMaxCameraSlots) + ")");
         token_slot.insert(token_slot.end(), size_t(cam_tokens[0][c].size(0)), double(s.slots[c]));
       }
-      Tensor slot_rows = index_select(camera_slot_embed, 0, to_device(from_vector(token_slot, {int64_t(token_slot.size())}, DType::i64), camera_slot_embed.device()));  // [sum L_c, E]
+      Tensor slot_rows = index_select(camera_slot_embed, 0, on_device(from_vector(token_slot, {int64_t(token_slot.size())}, DType::i64), camera_slot_embed.device()));  // [sum L_c, E]
       for (int64_t l = 0; l < n_layers; ++l) per_layer[l].back() = add(per_layer[l].back(), slot_rows);               // [sum L_c, E]
     }
     if (config.camera_token_queries) {

@@ -27,6 +27,8 @@ struct CameraSet {
   // Per image, its rig slot (data::rig_slots: 0 = front, then counter-clockwise); read only by a
   // model with the camera-slot embedding, which refuses a set without them.
   std::vector<int64_t> slots;
+  // The same set with its images on `device` (the set itself where they are there already).
+  CameraSet to(Device device) const;
   // From a stack [C, 3, H, W] of same-size images.
   static CameraSet from_stacked(const Tensor& images, int64_t front_index);
 };

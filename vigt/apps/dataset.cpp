@@ -162,11 +162,9 @@ Batch collate(std::vector<TrainSample> samples) {
 }
 
 Batch to_device(Batch batch, Device device) {
-  if (device == Device::cpu) return batch;
-  for (model::CameraSet& set : batch.cameras)
-    for (Tensor& im : set.images) im = vigt::to_device(im, device);
-  batch.queries = vigt::to_device(batch.queries, device);
-  batch.labels = vigt::to_device(batch.labels, device);
+  for (model::CameraSet& set : batch.cameras) set = set.to(device);
+  batch.queries = on_device(batch.queries, device);
+  batch.labels = on_device(batch.labels, device);
   return batch;
 }
 

@@ -37,7 +37,7 @@ DepthValidation validation_depth(const model::ViGT& model, const std::vector<Tra
   DepthValidation v;
   const size_t n = std::min(samples.size(), frames.size());
   for (size_t k = 0; k < n; ++k) {
-    Tensor bev = model.encode(to_device(collate({samples[k]}), model_device(model)).cameras);  // [1, F, H, W]
+    Tensor bev = model.encode({samples[k].cameras.to(model_device(model))});  // [1, F, H, W]
     const eval::LogitField field = eval::folded_field(std::make_shared<eval::FoldedDecoder>(*model.decoder, bev));
     const FrameMetrics m = evaluate_frame(field, frames[k], samples[k].info, nullptr, opt);
     v.absrel += m.absrel / double(n);

@@ -86,7 +86,7 @@ int main(int argc, char** argv) {
         model::CameraSet cams = apps::frame_cameras(frame, model->config.image_short_side, drops[d]);
         if (zero_images)
           for (Tensor& im : cams.images) im = zeros(im.shape());
-        for (Tensor& im : cams.images) im = to_device(im, device);
+        cams = cams.to(device);
         Tensor bev = model->encode({cams});
         eval::LogitField field = plain ? eval::model_field(*model, bev)
                                        : eval::folded_field(std::make_shared<eval::FoldedDecoder>(*model->decoder, bev));

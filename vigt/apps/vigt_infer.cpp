@@ -90,14 +90,14 @@ int main(int argc, char** argv) {
     NoGradGuard no_grad;
     data::Frame frame = data::load_frame(frame_dir);
     model::CameraSet cams = apps::frame_cameras(frame, cfg.image_short_side);
-    for (Tensor& im : cams.images) im = to_device(im, device);
+    cams = cams.to(device);
     Tensor bev = m.encode({cams});                                        // [1, F, H, W]
     if (!bev_out.empty()) save_safetensors(bev_out, {{"bev", select(bev, 0, 0)}});
     auto occupancy = [&](const Tensor& q) {                              // [1, N, 3] on the host -> [N] on the host
-      const Tensor qd = to_device(q, device);
+      const Tensor qd = on_device(q, device);
       std::vector<Tensor> parts;
       for (int64_t s = 0; s < q.size(1); s += chunk) parts.push_back(select(m.occupancy(bev, narrow(qd, 1, s, std::min(chunk, q.size(1) - s))), 0, 0));
-      return to_device(concat(parts, 0), Device::cpu);
+      return on_device(concat(parts, 0), Device::cpu);
     };
     if (!points_path.empty()) {
       Tensor q = read_points_csv(points_path);

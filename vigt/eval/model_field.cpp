@@ -16,10 +16,8 @@ LogitField model_field(const model::ViGT& model, const Tensor& bev) {
   return [&model, bev](const float* points, int64_t n, float* logits) {
     if (n == 0) return;
     NoGradGuard no_grad;
-    Tensor q = from_buffer(points, {1, n, 3});
-    if (bev.device() != Device::cpu) q = to_device(q, bev.device());
-    Tensor l = contiguous(model.decode(bev, q));  // [1, n]
-    if (l.device() != Device::cpu) l = to_device(l, Device::cpu);
+    const Tensor q = on_device(from_buffer(points, {1, n, 3}), bev.device());
+    const Tensor l = on_device(contiguous(model.decode(bev, q)), Device::cpu);  // [1, n]
     std::memcpy(logits, l.data<float>(), size_t(n) * sizeof(float));
   };
 }
@@ -27,7 +25,7 @@ LogitField model_field(const model::ViGT& model, const Tensor& bev) {
 namespace {
 
 std::vector<float> floats(const Tensor& t) {
-  Tensor c = contiguous_copy(cast(t.device() == Device::cpu ? t.detach() : to_device(t.detach(), Device::cpu), DType::f32));
+  Tensor c = contiguous_copy(cast(on_device(t.detach(), Device::cpu), DType::f32));
   return std::vector<float>(c.data<float>(), c.data<float>() + c.numel());
 }
 
