@@ -140,14 +140,11 @@ bool voxel_overlaps(const Scene& sc, const Primitive& p, const VoxelGridSpec& sp
   return d < 1e-3;
 }
 
-OccupancyGT compute_occupancy(const RayCaster& caster, const Rig& rig, const std::vector<LidarSweep>& sweeps,
-                              const VoxelGridSpec& spec) {
+OccupancyGT compute_semantics(const RayCaster& caster, const VoxelGridSpec& spec) {
   const Scene& sc = caster.scene();
   OccupancyGT gt;
   gt.spec = spec;
   gt.semantics.assign(size_t(spec.size()), label::free);
-  gt.mask_lidar.assign(size_t(spec.size()), 0);
-  gt.mask_camera.assign(size_t(spec.size()), 0);
   gt.ground_height.assign(size_t(spec.nx) * size_t(spec.ny), 0.f);
   const double v = spec.voxel;
 
@@ -198,6 +195,14 @@ OccupancyGT compute_occupancy(const RayCaster& caster, const Rig& rig, const std
           if (voxel_overlaps(sc, p, spec, ix, iy, iz)) gt.semantics[size_t(spec.index(ix, iy, iz))] = p.semantic;
         }
   }
+  return gt;
+}
+
+OccupancyGT compute_occupancy(const RayCaster& caster, const Rig& rig, const std::vector<LidarSweep>& sweeps,
+                              const VoxelGridSpec& spec) {
+  OccupancyGT gt = compute_semantics(caster, spec);
+  gt.mask_lidar.assign(size_t(spec.size()), 0);
+  gt.mask_camera.assign(size_t(spec.size()), 0);
 
   // --- mask_lidar: every voxel from each sensor origin to its (non-ego) return
   for (const LidarSweep& s : sweeps) {

@@ -50,6 +50,10 @@ struct OccupancyGT {
 OccupancyGT compute_occupancy(const RayCaster& caster, const Rig& rig, const std::vector<LidarSweep>& sweeps,
                               const VoxelGridSpec& spec = {});
 
+// The semantics and ground height alone (masks left empty): what an oracle at a finer voxel size
+// needs, where the masks' camera walks would cost minutes (tests/eval/test_oracle.cpp).
+OccupancyGT compute_semantics(const RayCaster& caster, const VoxelGridSpec& spec);
+
 // True when the solid primitive and voxel (ix, iy, iz) (closed boxes) share a point, to 0.1 mm.
 bool voxel_overlaps(const Scene& scene, const Primitive& primitive, const VoxelGridSpec& spec, int ix, int iy, int iz);
 

@@ -7,6 +7,7 @@
 #include <cstdio>
 #include <memory>
 
+#include "data/synth/sample.h"
 #include "vigt/apps/evaluation.h"
 #include "vigt/eval/oracle_field.h"
 
@@ -55,8 +56,8 @@ TEST_CASE("metrics/oracle: ground-truth voxels give F1 = IoU = 1, and the surfac
     CHECK(mv.voxels_nonground.f1() == 1.0);
     CHECK(mv.voxels_nonground.iou() == 1.0);
 
-    // Depth: the surface oracle (objects as eroded voxels, ground as its surface). Issue 6 asks
-    // AbsRel <= 0.02 over all valid rays; that is NOT met, and this test does not claim it. Measured
+    // Depth: the surface oracle (objects as eroded voxels, ground as its surface). At the Occ3D
+    // voxel size the all-ray AbsRel <= 0.02 is out of reach (the next test shows it at 0.1 m). Measured
     // (docs/evaluation.md, seed 11 scenes 0-15, 2048 rays each): all-ray AbsRel 0.013-0.043, mean
     // 0.025 (these two scenes 0.025 and 0.024); erosions of 0.1 m and 0.2 m do worse (0.029,
     // 0.030). Where it goes, per ray: the bulk (relative error < 0.05, ~95 % of the rays: the
@@ -97,5 +98,46 @@ TEST_CASE("metrics/oracle: ground-truth voxels give F1 = IoU = 1, and the surfac
                         << md.visible_rays << " AbsRel " << md.absrel_visible << " CD " << md.chamfer_visible.chamfer
                         << "; voxel oracle AbsRel " << mv.absrel
                         << " (ground-layer quantisation)");
+  }
+}
+
+// Issue 6's AbsRel <= 0.02 through the same renderer: ground-truth voxels at 0.1 m instead of
+// Occ3D's 0.4 m (the generator computes its labels at any voxel size), so the field places each
+// surface within +-0.05 m, under the renderer's own resolution (0.05 m steps) and the LiDAR's 2 cm
+// range noise. The test above explains why 0.4 m voxels cannot reach 0.02 (edges placed to +-0.2 m
+// decide ~16 % of the rays); what remains at 0.1 m is what the renderer and the metric add: if
+// they carried a bias, a half-step offset or a mis-scaled range, it would show here.
+TEST_CASE("metrics/oracle: at 0.1 m ground-truth voxels the surface oracle renders depth with AbsRel <= 0.02") {
+  for (int64_t index : {1, 6}) {
+    const Scene s = scene(index);
+    CAPTURE(s.info.name);
+    synth::SynthConfig cfg;
+    cfg.render_images = false;  // only the scene is needed: its layout does not depend on the images
+    cfg.ground_truth = synth::SynthConfig::GroundTruth::never;
+    const synth::SynthSample sample = synth::generate_sample(11, index, cfg);
+    synth::VoxelGridSpec spec;  // the ROI of the Occ3D grid, 4x finer on every axis
+    spec.voxel = 0.1, spec.nx = 800, spec.ny = 800, spec.nz = 64;
+    synth::OccupancyGT fine = synth::compute_semantics(*sample.caster, spec);
+    eval::VoxelGrid grid;
+    grid.origin = {spec.x0, spec.y0, spec.z0}, grid.voxel = spec.voxel, grid.nx = spec.nx, grid.ny = spec.ny, grid.nz = spec.nz;
+    eval::OracleOptions surf;
+    surf.mode = eval::OracleOptions::Mode::surface;
+    surf.erode = 0.375 * spec.voxel;  // the same 3/8 voxel as at 0.4 m (oracle_field.h argues it)
+    apps::EvalOptions dopt;
+    dopt.voxels_enabled = false;
+    auto sem = std::make_shared<const std::vector<uint8_t>>(std::move(fine.semantics));
+    auto gh = std::make_shared<const std::vector<float>>(std::move(fine.ground_height));
+    const apps::FrameMetrics md = apps::evaluate_frame(eval::oracle_field(sem, grid, gh, surf), s.frame, s.info, &s.gt, dopt);
+    CHECK(md.rays == 2048);
+    // Measured on seed 11 scenes 0-7: AbsRel 0.0057-0.0139 (mean 0.0090), object rays 0.006-0.016,
+    // CD 0.040-0.061 m. Bounds: the issue's 0.02; object rays 0.03 (their faces are placed to
+    // +-0.05 m at ~10 m, 0.005, and they hold the silhouette rays: ~2x the all-ray figure); CD
+    // 0.1 m (half a voxel of placement, ~0.025 m mean, plus half a 0.05 m step and the 2 cm range
+    // noise: ~0.05 m, doubled).
+    CHECK(md.absrel <= 0.02);
+    CHECK(md.absrel_object <= 0.03);
+    CHECK(md.chamfer.chamfer < 0.1);
+    MESSAGE(s.info.name << " (" << s.info.family << "): 0.1 m surface oracle AbsRel " << md.absrel << ", object rays "
+                        << md.object_rays << " AbsRel " << md.absrel_object << ", CD " << md.chamfer.chamfer << " m");
   }
 }
