@@ -5,6 +5,7 @@
 #include <fstream>
 #include <map>
 #include <nlohmann/json.hpp>
+#include <omp.h>
 #include <stdexcept>
 
 #include "autograd/ops/ops.h"
@@ -214,6 +215,10 @@ Batch BatchLoader::get(int64_t step) {
   for (int64_t next = prefetch_.empty() ? step + 1 : prefetch_.back().first + 1; next <= step + workers_; ++next)
     prefetch_.emplace_back(next, std::async(std::launch::async, [this, next] {
                              NoGradGuard no_grad;  // grad mode is per thread; data preparation records nothing anyway
+                             // A fresh thread starts with OpenMP's default team size (every core), not
+                             // --threads: N workers x all cores of spinning teams starved each other on
+                             // the 16-core GPU machine (2 samples/s). The workers are the parallelism.
+                             omp_set_num_threads(1);
                              return make(next);
                            }));
   return batch;

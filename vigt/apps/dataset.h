@@ -66,8 +66,9 @@ Batch to_device(Batch batch, Device device);
 // parallelism) the global batch is shards * B and shard r draws its part of it, keys
 // s*(shards*B) + r*B + b: 2 shards of B see exactly the samples 1 shard of 2B sees.
 //
-// `workers` batches are prepared at once, each on its own thread (steps s+1 .. s+workers while step
-// s trains): a GPU step is shorter than one synthetic sample takes to render. Each batch is still
+// `workers` batches are prepared at once, each on its own thread with one OpenMP thread (steps
+// s+1 .. s+workers while step s trains): a GPU step is shorter than one synthetic sample takes to
+// render. Each batch is still
 // a pure function of its step, so the worker count changes no result.
 class BatchLoader {
  public:
