@@ -120,6 +120,7 @@ ViGTConfig parse_config(const std::string& text, const std::string& source) {
     r.get("init_values", b.init_values);
     r.get("interpolate_offset", b.interpolate_offset);
     r.get("ln_eps", b.ln_eps);
+    r.get("conv_stem", b.conv_stem);
     // Constructor arguments that this implementation fixes (checked in validate()).
     int64_t zero = 0;
     double zero_d = 0.0;
@@ -185,6 +186,14 @@ void ViGTConfig::validate(const std::string& source) const {
     if (!std::isfinite(roi_min[i]) || !std::isfinite(roi_max[i])) fail("roi_min and roi_max must be finite");
   if (b.embed_dim % b.num_heads) fail("backbone embed_dim must be divisible by num_heads");
   if (b.img_size % b.patch_size) fail("backbone img_size must be a multiple of patch_size");
+  if (!b.conv_stem.empty()) {
+    if (b.conv_stem.size() > 6) fail("backbone conv_stem: at most 6 stride-2 layers (a stride of 64)");
+    if (b.patch_size != (int64_t(1) << b.conv_stem.size()))
+      fail("backbone conv_stem: " + std::to_string(b.conv_stem.size()) + " stride-2 layers make a stride of " +
+           std::to_string(int64_t(1) << b.conv_stem.size()) + ", so patch_size must be that, not " + std::to_string(b.patch_size));
+    for (int64_t ch : b.conv_stem)
+      if (ch <= 0) fail("backbone conv_stem channels must be positive, not " + std::to_string(ch));
+  }
   if (int64_t(intermediate_layers.size()) != cam2bev_num_layers) fail("intermediate_layers must list cam2bev_num_layers layers");
   for (int64_t l : intermediate_layers)
     if (l < 0 || l >= b.depth) fail("intermediate layer " + std::to_string(l) + " outside the backbone depth");

@@ -18,6 +18,12 @@ struct BackboneConfig {        // DINOv2 ViT
   double init_values = 1.0;    // LayerScale init
   double interpolate_offset = 0.1;
   double ln_eps = 1e-6;
+  // Not in the release: a convolutional stem in place of the one-layer patch embedding ("Early
+  // convolutions help transformers see better", Xiao et al. 2021; domain.md 5.9 sizes the tiny
+  // model with one). Each entry is a 3x3 stride-2 convolution + ReLU of that many channels, then a
+  // 1x1 convolution to embed_dim; patch_size must be 2^(entries), the stem's stride. Empty: the
+  // release's patch_embed.proj.
+  std::vector<int64_t> conv_stem;
   int64_t pos_grid() const { return img_size / patch_size; }
 };
 

@@ -48,10 +48,33 @@ Backbone::Backbone(const BackboneConfig& c, Generator& gen) : config(c) {
   mask_token = register_parameter("mask_token", zeros({1, E}), /*trainable=*/false);
   nn::init::trunc_normal_(pos_embed, 0, 0.02, -2, 2, gen);
   nn::init::normal_(cls_token, 0, 1e-6, gen);
-  patch_embed = register_module_at("patch_embed.proj", std::make_shared<nn::Conv2d>(3, E, c.patch_size, c.patch_size, 0, true, gen));
+  if (c.conv_stem.empty())
+    patch_embed = register_module_at("patch_embed.proj", std::make_shared<nn::Conv2d>(3, E, c.patch_size, c.patch_size, 0, true, gen));
+  else
+    conv_stem = register_module("patch_embed", std::make_shared<ConvStem>(c.conv_stem, E, gen));
   blocks = register_module("blocks", std::make_shared<nn::ModuleList<VitBlock>>());
   for (int64_t i = 0; i < c.depth; ++i) blocks->append(std::make_shared<VitBlock>(c, gen));
   norm = register_module("norm", std::make_shared<nn::LayerNorm>(E, c.ln_eps));
+}
+
+ConvStem::ConvStem(const std::vector<int64_t>& channels, int64_t embed_dim, Generator& gen) {
+  stem = register_module("stem", std::make_shared<nn::ModuleList<nn::Conv2d>>());
+  int64_t in = 3;
+  for (int64_t ch : channels) {
+    stem->append(std::make_shared<nn::Conv2d>(in, ch, 3, 2, 1, true, gen));
+    in = ch;
+  }
+  proj = register_module("stem_proj", std::make_shared<nn::Conv2d>(in, embed_dim, 1, 1, 0, true, gen));
+}
+
+Tensor ConvStem::forward(const Tensor& images) const {
+  Tensor x = images;                              // [C, 3, H, W]
+  for (const auto& conv : *stem) x = relu(conv->forward(x));  // [C, ch_i, H/2^(i+1), W/2^(i+1)]
+  return proj->forward(x);                        // [C, E, H/s, W/s]
+}
+
+Tensor Backbone::embed_patches(const Tensor& images) const {
+  return conv_stem ? conv_stem->forward(images) : patch_embed->forward(images);  // [C, E, h0, w0]
 }
 
 Tensor Backbone::interpolate_pos_encoding(int64_t h0, int64_t w0) const {
@@ -98,7 +121,7 @@ Tensor ImageEncoder::prepare_tokens(const Tensor& images_in, int64_t front_index
   Tensor images = images_in;
   if (H != images_in.size(2) || W != images_in.size(3)) images = interpolate_bilinear_antialias(images_in, {H, W});  // [C, 3, H, W]
   const int64_t h0 = H / p, w0 = W / p, E = config.backbone.embed_dim;
-  Tensor x = backbone->patch_embed->forward(images);                          // [C, E, h0, w0]
+  Tensor x = backbone->embed_patches(images);                                 // [C, E, h0, w0]
   x = permute(reshape(x, {C, E, h0 * w0}), {0, 2, 1});                        // [C, h0*w0, E]
   // One CLS per camera: index 1 for the front camera, 0 for the others.
   std::vector<Tensor> cls;

@@ -30,9 +30,22 @@ class VitBlock : public nn::Module {
   std::shared_ptr<nn::Mlp> mlp;
 };
 
+// The convolutional stem (BackboneConfig::conv_stem): per entry a 3x3 stride-2 convolution (padding
+// 1) + ReLU, then a 1x1 convolution to the embedding width. Keys "patch_embed.stem.<i>" and
+// "patch_embed.stem_proj".
+class ConvStem : public nn::Module {
+ public:
+  ConvStem(const std::vector<int64_t>& channels, int64_t embed_dim, Generator& gen);
+  Tensor forward(const Tensor& images) const;  // [C, 3, H, W] (H, W multiples of the stride) -> [C, E, H/s, W/s]
+  std::shared_ptr<nn::ModuleList<nn::Conv2d>> stem;
+  std::shared_ptr<nn::Conv2d> proj;
+};
+
 class Backbone : public nn::Module {
  public:
   Backbone(const BackboneConfig& c, Generator& gen);
+  // images [C, 3, H, W], H and W multiples of patch_size -> patch features [C, E, H/p, W/p]
+  Tensor embed_patches(const Tensor& images) const;
   // The learned position embedding resampled for an h0 x w0 patch grid: [1 + h0*w0, E]
   // (row 0 = the CLS slot). Bicubic with scale factor ((h0 + offset)/M, (w0 + offset)/M).
   // Cached per grid size while no graph goes through it (no-grad mode, or pos_embed frozen) and
@@ -40,7 +53,8 @@ class Backbone : public nn::Module {
   // not once per forward (the resample is 41 % of the official forward's GPU time).
   Tensor interpolate_pos_encoding(int64_t h0, int64_t w0) const;
   BackboneConfig config;
-  std::shared_ptr<nn::Conv2d> patch_embed;  // registered as "patch_embed.proj"
+  std::shared_ptr<nn::Conv2d> patch_embed;  // registered as "patch_embed.proj" (null with a conv stem)
+  std::shared_ptr<ConvStem> conv_stem;      // registered as "patch_embed" (null without)
   Tensor cls_token, pos_embed, mask_token;  // cls_token and mask_token: unused by ViGT, frozen
   std::shared_ptr<nn::ModuleList<VitBlock>> blocks;
   std::shared_ptr<nn::LayerNorm> norm;

@@ -22,7 +22,14 @@ FlopCount forward_flops(const ViGTConfig& c, int64_t cameras, int64_t height, in
   const double N = 1 + h0 * w0;
   FlopCount f;
   const double per_block = 2 * N * E * 3 * E + 2 * 2 * N * N * E + 2 * N * E * E + 2 * 2 * N * E * hidden;
-  f.vit = double(cameras) * (2 * h0 * w0 * E * 3 * p * p + double(b.depth) * per_block);
+  double embed = 2 * h0 * w0 * E * 3 * p * p;  // the 14x14/14 patch convolution
+  if (!b.conv_stem.empty()) {  // 3x3 stride-2 layers, then the 1x1 to E
+    double in = 3, pixels = double(height) * double(width);
+    embed = 0;
+    for (int64_t ch : b.conv_stem) pixels /= 4, embed += 2 * pixels * double(ch) * in * 9, in = double(ch);
+    embed += 2 * h0 * w0 * E * in;
+  }
+  f.vit = double(cameras) * (embed + double(b.depth) * per_block);
 
   const double Eq = double(c.cam2bev_feature_size), Q = double(c.cam2bev_bev_shape[0] * c.cam2bev_bev_shape[1]);
   const double L = double(cameras) * N;

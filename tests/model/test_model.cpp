@@ -6,6 +6,7 @@
 #include <map>
 #include <nlohmann/json.hpp>
 
+#include "autograd/engine.h"
 #include "autograd/ops/ops.h"
 #include "tests/shared_path.h"
 #include "vigt/summary.h"
@@ -151,4 +152,49 @@ TEST_CASE("model/the resampled position embedding is cached per grid size, only 
   const Tensor t1 = bb.interpolate_pos_encoding(h0, w0), t2 = bb.interpolate_pos_encoding(h0, w0);
   CHECK(t1.raw_data() != t2.raw_data());
   CHECK(t1.requires_grad());
+}
+
+TEST_CASE("model/conv stem: replaces patch_embed.proj, gives the stride's token grid, and trains") {
+  ViGTConfig cfg = ViGTConfig::from_file(config_path("micro"));
+  cfg.backbone.conv_stem = {8, 16};  // two stride-2 layers: stride 4
+  cfg.backbone.patch_size = 4;
+  cfg.backbone.img_size = 28;  // a 7 x 7 position-embedding grid
+  cfg.validate("test");
+  ViGT m(cfg, 5);
+  const int64_t E = cfg.backbone.embed_dim;
+  std::map<std::string, Shape> shapes;
+  for (const auto& [k, t] : m.state_dict()) shapes[k] = t.shape();
+  auto shape_of = [&](const std::string& suffix) {
+    for (const auto& [k, s] : shapes)
+      if (k.size() >= suffix.size() && k.compare(k.size() - suffix.size(), suffix.size(), suffix) == 0) return s;
+    return Shape{};
+  };
+  CHECK(shape_of("backbone.patch_embed.stem.0.weight") == Shape{8, 3, 3, 3});
+  CHECK(shape_of("backbone.patch_embed.stem.1.weight") == Shape{16, 8, 3, 3});
+  CHECK(shape_of("backbone.patch_embed.stem_proj.weight") == Shape{E, 16, 1, 1});
+  CHECK(shape_of("backbone.patch_embed.proj.weight").empty());
+  Generator gen(4);
+  Tensor images = normal({2, 3, 28, 56}, 0, 1, DType::f32, gen);
+  CHECK(m.cam_encoder->prepare_tokens(images, 0).shape() == Shape{2, 1 + 7 * 14, E});  // 28/4 x 56/4 tokens
+  // Gradients reach the first stem layer through the whole encoder.
+  backward(sum(m.encode({CameraSet::from_stacked(images, 0)})));
+  const Tensor g = m.cam_encoder->backbone->conv_stem->stem->operator[](0).weight.grad();
+  REQUIRE(g.defined());
+  double norm = 0;
+  for (double v : to_vector(g)) norm += v * v;
+  CHECK(norm > 0);
+  // The stride and patch_size must agree, and a layer needs channels.
+  cfg.backbone.patch_size = 2;
+  CHECK_THROWS_WITH_AS(cfg.validate("c.json"), doctest::Contains("c.json: backbone conv_stem: 2 stride-2 layers make a stride of 4, so patch_size must be that, not 2"),
+                       std::runtime_error);
+  CHECK_THROWS_WITH_AS(ViGTConfig::from_json_text("{\"backbone_constructor\": {\"img_size\": 32, \"patch_size\": 2, \"conv_stem\": [0]}}", "d.json"),
+                       doctest::Contains("conv_stem channels must be positive"), std::runtime_error);
+  // FLOPs: the stem's layers take the place of the patch convolution's, the blocks are the same.
+  ViGTConfig patchy = cfg;
+  patchy.backbone.patch_size = 4;
+  patchy.backbone.conv_stem.clear();
+  cfg.backbone.patch_size = 4;
+  const double stem = 2.0 * (14 * 28) * 8 * 3 * 9 + 2.0 * (7 * 14) * 16 * 8 * 9 + 2.0 * (7 * 14) * double(E) * 16;
+  const double patch = 2.0 * (7 * 14) * double(E) * 3 * 4 * 4;
+  CHECK(forward_flops(cfg, 1, 28, 56).vit - forward_flops(patchy, 1, 28, 56).vit == doctest::Approx(stem - patch));
 }
