@@ -97,3 +97,20 @@ TEST_CASE("folded/attention maps are softmax rows over the camera tokens") {
   CHECK(c2b[10] == doctest::Approx(s).epsilon(1e-6));
   for (double v : to_vector(a.weights)) REQUIRE(std::isfinite(v));
 }
+
+TEST_CASE("folded/attention selectivity: uniform rows give entropy 1 and spread 0, one-hot rows entropy 0") {
+  eval::AttentionMaps a;
+  a.bev_h = 2, a.bev_w = 2;
+  a.weights = full({4, 8}, 1.0 / 8.0);  // every query spreads evenly over 8 tokens
+  eval::AttentionMaps::Selectivity s = a.selectivity();
+  CHECK(s.entropy == doctest::Approx(1.0).epsilon(1e-6));
+  CHECK(s.spread == doctest::Approx(0.0).epsilon(1e-6));
+  // Query q looks only at token q: entropy 0; the mean row puts 1/4 on tokens 0-3, so each row is
+  // at total-variation distance (3/4 + 3 x 1/4) / 2 = 3/4 from it.
+  std::vector<double> onehot(32, 0.0);
+  for (int q = 0; q < 4; ++q) onehot[size_t(q * 8 + q)] = 1.0;
+  a.weights = from_vector(onehot, {4, 8});
+  s = a.selectivity();
+  CHECK(s.entropy == doctest::Approx(0.0).epsilon(1e-9));
+  CHECK(s.spread == doctest::Approx(0.75).epsilon(1e-6));
+}

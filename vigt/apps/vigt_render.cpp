@@ -117,6 +117,13 @@ int main(int argc, char** argv) {
                         att.cameras[c].grid_w, att.cameras[c].grid_h);
       }
       std::printf("%s: %lld rays, AbsRel %.4f, CD %.3f -> %s\n", info.name.c_str(), (long long)m.rays, m.absrel, m.chamfer.chamfer, dir.string().c_str());
+      // Whether the BEV queries learned where to look: near-uniform, query-independent attention
+      // (entropy ~1, spread ~0) means every BEV cell reads the same average of the images.
+      std::printf("  projector attention (entropy of uniform, spread):");
+      for (int64_t p = 0; p < int64_t(trace.kv.size()); ++p) {
+        const eval::AttentionMaps::Selectivity sel = (p + 1 == int64_t(trace.kv.size()) ? att : eval::projector_attention(*model, cams, trace, p)).selectivity();
+        std::printf(" %lld: %.3f, %.3f%s", (long long)p, sel.entropy, sel.spread, p + 1 < int64_t(trace.kv.size()) ? ";" : "\n");
+      }
     }
     return 0;
   } catch (const std::exception& e) {

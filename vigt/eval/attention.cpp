@@ -55,6 +55,26 @@ std::vector<float> AttentionMaps::camera_to_bev(int64_t camera) const {
   return m;
 }
 
+AttentionMaps::Selectivity AttentionMaps::selectivity() const {
+  const int64_t Q = weights.size(0), L = weights.size(1);
+  const float* w = weights.data<float>();
+  std::vector<double> mean(size_t(L), 0.0);
+  for (int64_t q = 0; q < Q; ++q)
+    for (int64_t t = 0; t < L; ++t) mean[size_t(t)] += double(w[q * L + t]) / double(Q);
+  Selectivity s;
+  for (int64_t q = 0; q < Q; ++q) {
+    double h = 0, tv = 0;
+    for (int64_t t = 0; t < L; ++t) {
+      const double a = w[q * L + t];
+      if (a > 0) h -= a * std::log(a);
+      tv += 0.5 * std::abs(a - mean[size_t(t)]);
+    }
+    s.entropy += (L > 1 ? h / std::log(double(L)) : 0.0) / double(Q);
+    s.spread += tv / double(Q);
+  }
+  return s;
+}
+
 std::vector<float> AttentionMaps::bev_to_camera(int64_t query, int64_t camera) const {
   const CameraTokens& c = cameras.at(size_t(camera));
   if (query < 0 || query >= bev_h * bev_w) throw std::invalid_argument("bev_to_camera: query out of range");

@@ -26,6 +26,12 @@ struct AttentionMaps {
   std::vector<float> camera_to_bev(int64_t camera) const;
   // BEV to camera: the weights one BEV query gives camera c's patches -> [grid_h, grid_w].
   std::vector<float> bev_to_camera(int64_t query, int64_t camera) const;
+  // How selective the attention is, each in [0, 1]. entropy: the mean over queries of
+  // H(A_q) / log L (1 = every query spreads evenly over all L tokens). spread: the mean over
+  // queries of the total-variation distance between A_q and the queries' mean distribution
+  // (0 = every BEV cell looks at the same tokens, so the projector cannot place anything).
+  struct Selectivity { double entropy = 0, spread = 0; };
+  Selectivity selectivity() const;
 };
 
 // cameras: the preprocessed sample that trace came from (for the patch grids); projector: which one.
