@@ -78,7 +78,7 @@ std::map<std::string, Tensor> AdamW::state() const {
 void AdamW::load_state(const std::map<std::string, Tensor>& state, int64_t steps_taken) {
   std::ostringstream problems;
   for (const Slot& s : slots_)
-    for (const std::string key : {"exp_avg/" + s.name, "exp_avg_sq/" + s.name}) {
+    for (const std::string& key : {"exp_avg/" + s.name, "exp_avg_sq/" + s.name}) {
       auto it = state.find(key);
       if (it == state.end()) problems << "\n  missing " << key;
       else if (it->second.shape() != s.param.shape()) problems << "\n  " << key << ": expected " << shape_str(s.param.shape()) << ", found " << shape_str(it->second.shape());

@@ -68,8 +68,7 @@ Batch to_device(Batch batch, Device device);
 //
 // `workers` batches are prepared at once, each on its own thread with one OpenMP thread (steps
 // s+1 .. s+workers while step s trains): a GPU step is shorter than one synthetic sample takes to
-// render. Each batch is still
-// a pure function of its step, so the worker count changes no result.
+// render. Each batch is still a pure function of its step, so the worker count changes no result.
 class BatchLoader {
  public:
   BatchLoader(const FrameSource& source, int64_t short_side, const TrainConfig& cfg, uint64_t seed, int64_t shard = 0,
