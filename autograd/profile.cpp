@@ -1,12 +1,15 @@
 #include "autograd/profile.h"
 
 #include <algorithm>
+#include <chrono>
 #include <cstdio>
 #include <cstdlib>
 #include <map>
 #include <mutex>
 #include <string>
 #include <vector>
+
+#include "kernels/cuda/runtime.h"
 
 namespace vigt::profile {
 
@@ -45,6 +48,11 @@ bool enabled() {
     return v && *v && std::string(v) != "0";
   }();
   return on;
+}
+
+double clock_now() {
+  if (cuda::initialized()) cuda::synchronize();
+  return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count();
 }
 
 void record(const char* name, double seconds, double flops) {

@@ -4,21 +4,27 @@
 // Every op's forward opens a ProfileScope with its name (and its FLOPs where they are known), and
 // the backward engine opens one per node it runs, so the table splits the step into forward and
 // backward per op family. When the variable is unset a scope costs one branch.
-#include <chrono>
+//
+// On the GPU an op only queues kernels, so once a CUDA device is in use every scope waits for the
+// device at its start and end (clock_now): each op's GPU time lands in its own row. This makes a
+// profiled run slower than a plain one (no overlap of host and device work); the shares are what
+// it is for.
 #include <cstdint>
 
 namespace vigt::profile {
 
 bool enabled();
 void record(const char* name, double seconds, double flops);
+// Seconds on a steady clock, after waiting for the CUDA device's queued work if one is in use.
+double clock_now();
 
 class ProfileScope {
  public:
   explicit ProfileScope(const char* name, double flops = 0) : name_(name), flops_(flops) {
-    if (enabled()) start_ = std::chrono::steady_clock::now();
+    if (enabled()) start_ = clock_now();
   }
   ~ProfileScope() {
-    if (enabled()) record(name_, std::chrono::duration<double>(std::chrono::steady_clock::now() - start_).count(), flops_);
+    if (enabled()) record(name_, clock_now() - start_, flops_);
   }
   ProfileScope(const ProfileScope&) = delete;
   ProfileScope& operator=(const ProfileScope&) = delete;
@@ -26,7 +32,7 @@ class ProfileScope {
  private:
   const char* name_;
   double flops_;
-  std::chrono::steady_clock::time_point start_;
+  double start_ = 0;
 };
 
 }  // namespace vigt::profile

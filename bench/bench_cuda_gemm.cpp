@@ -85,6 +85,8 @@ std::vector<double> download(const void* c, DType t, size_t n) {
 
 struct Shape {
   int64_t m, n, k;
+  bool tn = false;    // A stored k x m (a weight gradient g^T x); B as `nt` says
+  int split_k = 0;    // GemmParams::split_k (1: the unsplit baseline)
 };
 
 // Operand set s of a product: A, B windows into the pool at different offsets; C its own buffer.
@@ -99,7 +101,8 @@ GemmParams params(const Shape& sh, const std::string& dtype, bool nt, int s, voi
   const size_t a_off = (size_t(s) * set_elems) % (kPoolElems - set_elems);
   const size_t b_off = a_off + a_elems + 256;
   p.m = sh.m, p.n = sh.n, p.k = sh.k;
-  p.a = base + a_off * es, p.lda = sh.k;
+  p.a = base + a_off * es, p.trans_a = sh.tn, p.lda = sh.tn ? sh.m : sh.k;
+  p.split_k = sh.split_k;
   p.b = base + b_off * es, p.trans_b = nt, p.ldb = nt ? sh.k : sh.n;
   p.c = c, p.ldc = sh.n;
   p.a_type = p.b_type = in;
@@ -175,7 +178,8 @@ std::string shape_name(const Shape& s) {
 void reg(GemmVariant v, const Shape& sh, const std::string& dtype, bool nt, int iterations) {
   const std::string name = (v == GemmVariant::cublas ? std::string("cublas")
                                                       : std::string("vigt/") + vigt::cuda::gemm_variant_name(v)) +
-                           "/" + dtype + "/" + (nt ? "NT" : "NN") + "/" + shape_name(sh);
+                           (sh.split_k == 1 ? "-nosplit" : "") + "/" + dtype + "/" + (sh.tn ? "T" : "N") + (nt ? "T" : "N") +
+                           "/" + shape_name(sh);
   benchmark::RegisterBenchmark(name.c_str(), [=](benchmark::State& st) { run(st, v, sh, dtype, nt); })
       ->UseManualTime()
       ->Iterations(iterations)
@@ -195,6 +199,20 @@ int register_all() {
     reg(GemmVariant::cublas, sh, "f32", false, 10);
     reg(GemmVariant::register_tiled, sh, "f32", false, 10);
     reg(GemmVariant::register_tiled, sh, "bf16", false, 10);
+  }
+  // Split-K (GemmParams::split_k): the decoder's Linear weight gradient over 150K points (32 x 32 outputs:
+  // one tile) and a DPT 3x3 convolution's weight gradient over a 128^2 image (256 x 2304, K = 16384),
+  // each by shape and unsplit, with cuBLAS.
+  for (const Shape& base : {Shape{32, 32, 150000, true}, Shape{256, 2304, 16384, false}}) {
+    const bool nt = !base.tn;
+    for (const std::string dtype : {"tf32", "bf16"}) {
+      const GemmVariant v = dtype == "bf16" ? GemmVariant::best : GemmVariant::mma_tf32;
+      Shape unsplit = base;
+      unsplit.split_k = 1;
+      reg(GemmVariant::cublas, base, dtype, nt, 20);
+      reg(v, base, dtype, nt, 20);
+      reg(v, unsplit, dtype, nt, 20);
+    }
   }
   const Shape small{1024, 1024, 1024};
   reg(GemmVariant::smem_tiled, small, "f32", false, 3);

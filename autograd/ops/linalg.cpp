@@ -172,15 +172,20 @@ struct LinearBackward final : Node {
     const int64_t in = wv.shape()[1];
     const Tensor g2 = as_2d(g[0]);  // [M, out]
     Tensor gx, gw, gb;
+    // Nested profile rows: which of the three products dominates (a weight gradient over many rows
+    // is a long-K product with few output tiles).
     if (x_needs) {
+      profile::ProfileScope part("linear_backward/dx", 2.0 * double(g2.shape()[0]) * double(g2.shape()[1]) * double(in));
       gx = empty(xv.shape(), xv.dtype(), xv.device());
       bmm_into(g2, wv, view::reshape_view(gx, {g2.shape()[0], in}), 0.0);  // [M, out] @ [out, in]
     }
     if (w_needs) {
+      profile::ProfileScope part("linear_backward/dw", 2.0 * double(g2.shape()[0]) * double(g2.shape()[1]) * double(in));
       gw = empty(wv.shape(), wv.dtype(), wv.device());
       bmm_into(view::transpose(g2, 0, 1), as_2d(xv), gw, 0.0);  // [out, M] @ [M, in]
     }
     if (b_needs) {  // column sums of g straight from the kernel (the general reduce walks g column by column)
+      profile::ProfileScope part("linear_backward/db");
       if (g2.device() == Device::cpu && cpu::column_sums_supported(g2, Tensor())) {
         gb = empty({g2.shape()[1]}, g2.dtype(), g2.device());
         cpu::column_sums(g2, Tensor(), gb);

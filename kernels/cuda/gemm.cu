@@ -12,6 +12,7 @@
 
 #include "kernels/cuda/gemm_internal.h"
 #include "kernels/cuda/runtime.h"
+#include "kernels/cuda/workspace.h"
 
 #ifdef VIGT_HAVE_CUBLAS
 #include <cublas_v2.h>
@@ -213,6 +214,7 @@ void validate(const GemmParams& p) {
   if (!empty && p.k > 0 && (p.a == nullptr || p.b == nullptr)) bad("a or b is null");
   if (p.batch > 1 && p.stride_c == 0 && !empty) bad("stride_c == 0 with batch > 1 would write the C matrices over each other");
   if (p.stride_a < 0 || p.stride_b < 0 || p.stride_c < 0 || p.stride_residual < 0) bad("negative batch stride");
+  if (p.split_k < 0) bad("split_k " + std::to_string(p.split_k) + " < 0 (0: by shape, 1: never, S > 1: S chunks)");
   const bool need_bias = p.epilogue == GemmEpilogue::bias || p.epilogue == GemmEpilogue::bias_gelu ||
                          p.epilogue == GemmEpilogue::bias_residual;
   const bool need_res = p.epilogue == GemmEpilogue::residual || p.epilogue == GemmEpilogue::bias_residual;
@@ -288,6 +290,86 @@ GemmVariant gemm_best_variant(const GemmParams& p) {
   return GemmVariant::register_tiled;
 }
 
+namespace {
+
+// ---------------------------------------------------------------------------------------------
+// Split-K. A product with few output tiles and a long K - a Linear's weight gradient over the decoder's
+// 150K points (32 x 32 x 150000), a convolution's over an image (256 x 2304 x 16384) - gives the grid
+// one to a few dozen blocks on a 132-SM GPU, each walking the whole K alone. Such a product is run as
+// S partial products over consecutive K chunks, launched as one batch (chunk s of A and B is a fixed
+// stride further on) into an f32 workspace [S, m, n], then one pass sums the S partials in chunk order
+// (deterministic: the same shape always takes the same S) and applies the epilogue. Costs one extra
+// write and read of S x m x n floats, small next to the K x (m + n) operands it spreads.
+constexpr int64_t kSplitTile = 128;       // output tile of the register-tiled and mma kernels
+constexpr int64_t kSplitMinChunk = 1024;  // K per partial product, at least
+constexpr int64_t kSplitMaxParts = 64;
+
+int device_sms() {
+  static const int sms = [] {
+    int dev = 0, n = 0;
+    VIGT_CUDA_CHECK(cudaGetDevice(&dev));
+    VIGT_CUDA_CHECK(cudaDeviceGetAttribute(&n, cudaDevAttrMultiProcessorCount, dev));
+    return std::max(n, 1);
+  }();
+  return sms;
+}
+
+// How many K chunks to split p into (1: no split). Only single products on the default stream (the
+// workspace's reuse rule, runtime.h); the teaching rungs below register_tiled run as written.
+int64_t split_parts(const GemmParams& p, GemmVariant v, cudaStream_t s) {
+  if (p.split_k == 1 || p.batch != 1 || s != nullptr || p.k < 64) return 1;
+  if (v == GemmVariant::naive || v == GemmVariant::smem_tiled || v == GemmVariant::cublas) return 1;
+  if (p.split_k > 1) return std::min<int64_t>(p.split_k, p.k / 32);
+  if (p.k < 2 * kSplitMinChunk) return 1;
+  const int64_t tiles = ((p.m + kSplitTile - 1) / kSplitTile) * ((p.n + kSplitTile - 1) / kSplitTile);
+  const int64_t want = (2 * int64_t(device_sms()) + tiles - 1) / tiles;  // ~2 blocks per SM in all
+  return std::clamp<int64_t>(std::min(want, p.k / kSplitMinChunk), 1, kSplitMaxParts);
+}
+
+// c = epilogue(sum over s < parts of partial[s]), partial [parts, m, n] f32. One thread per element of C.
+__global__ void split_k_reduce_kernel(const float* __restrict__ partial, int64_t parts, detail::Epilogue e) {
+  const int64_t idx = int64_t(blockIdx.x) * blockDim.x + threadIdx.x, mn = int64_t(e.m) * e.n;
+  if (idx >= mn) return;
+  float acc = 0.0f;
+  for (int64_t s = 0; s < parts; ++s) acc += partial[s * mn + idx];
+  detail::epilogue_store(e, 0, int(idx / e.n), int(idx % e.n), acc);
+}
+
+void run_variant(const GemmParams& p, GemmVariant v, cudaStream_t s);
+
+void gemm_split_k(const GemmParams& p, GemmVariant v, int64_t parts) {
+  // Chunks of kc (a multiple of 32 keeps the tensor-core variants' 16-byte alignment of every chunk's
+  // first element); the last chunk takes the remainder, as a second launch.
+  const int64_t kc = ((p.k + parts - 1) / parts + 31) / 32 * 32;
+  const int64_t full = p.k / kc, rest = p.k - full * kc, total = full + (rest > 0 ? 1 : 0);
+  const size_t elem = p.a_type == DType::bf16 ? 2 : 4;
+  const int64_t mn = p.m * p.n;
+  const size_t bytes = sizeof(float) * size_t(total * mn);
+  float* ws = static_cast<float*>(workspace_allocate(bytes));
+  GemmParams q = p;
+  q.alpha = 1.0f, q.beta = 0.0f, q.epilogue = GemmEpilogue::none, q.c_type = DType::f32, q.split_k = 1;
+  q.c = ws, q.ldc = p.n, q.stride_c = mn;
+  q.k = kc, q.batch = full;
+  q.stride_a = p.trans_a ? kc * p.lda : kc;  // op(A) columns [s kc, (s+1) kc)
+  q.stride_b = p.trans_b ? kc : kc * p.ldb;  // op(B) rows    [s kc, (s+1) kc)
+  auto launch = [&](const GemmParams& r) { run_variant(r, gemm_supports(r, v) ? v : gemm_best_variant(r), nullptr); };
+  launch(q);
+  if (rest > 0) {
+    GemmParams t = q;
+    t.k = rest, t.batch = 1, t.stride_a = t.stride_b = t.stride_c = 0;
+    t.a = static_cast<const char*>(p.a) + elem * size_t(full * q.stride_a);
+    t.b = static_cast<const char*>(p.b) + elem * size_t(full * q.stride_b);
+    t.c = ws + full * mn;
+    launch(t);
+  }
+  const int threads = 256;
+  split_k_reduce_kernel<<<unsigned((mn + threads - 1) / threads), threads>>>(ws, total, detail::make_epilogue(p));
+  VIGT_CUDA_CHECK(cudaGetLastError());
+  workspace_release(ws, bytes);
+}
+
+}  // namespace
+
 void gemm(const GemmParams& p, GemmVariant v, CUstream_st* stream) {
   validate(p);
   if (p.batch == 0 || p.m == 0 || p.n == 0) return;
@@ -298,6 +380,13 @@ void gemm(const GemmParams& p, GemmVariant v, CUstream_st* stream) {
         ", output " + dtype_name(p.c_type) + "; tensor-core variants need 16-byte aligned pointers, leading dimensions and "
         "batch strides; wgmma_bf16 needs an sm_90a device; cublas needs epilogue none)");
   if (p.k == 0 && v != GemmVariant::cublas) v = GemmVariant::naive;  // the epilogue of a zero product
+  if (const int64_t parts = split_parts(p, v, s); parts > 1) return gemm_split_k(p, v, parts);
+  run_variant(p, v, s);
+}
+
+namespace {
+
+void run_variant(const GemmParams& p, GemmVariant v, cudaStream_t s) {
   switch (v) {
     case GemmVariant::mma_tf32: detail::launch_mma(p, false, s); break;
     case GemmVariant::mma_bf16: detail::launch_mma(p, true, s); break;
@@ -311,5 +400,7 @@ void gemm(const GemmParams& p, GemmVariant v, CUstream_st* stream) {
   }
   VIGT_CUDA_CHECK(cudaGetLastError());
 }
+
+}  // namespace
 
 }  // namespace vigt::cuda

@@ -82,6 +82,12 @@ struct GemmParams {
   DType bias_type = DType::f32;
   const void* residual = nullptr;  // m x n of c_type; required by residual, bias_residual
   int64_t ld_residual = 0, stride_residual = 0;
+  // Split-K (gemm.cu): a single product (batch 1, default stream) with few output tiles and a long K
+  // runs as partial products over K chunks plus one ordered sum, so the whole GPU works on it (a
+  // Linear's weight gradient over 150K points is 32 x 32 x 150000). 0: chosen by shape; 1: never;
+  // S > 1: S chunks (for tests and benchmarks). Always the same split for the same shape, so the
+  // result is deterministic; only register_tiled and the tensor-core variants split.
+  int split_k = 0;
 };
 
 // Runs the product on `stream` (nullptr: the legacy default stream); asynchronous like any launch.

@@ -8,6 +8,7 @@
 #include <vector>
 
 #include "kernels/cuda/copy.h"
+#include "kernels/cuda/workspace.h"
 #include "tensor/allocator.h"
 #include "tensor/storage.h"
 
@@ -101,14 +102,24 @@ void copy(void* dst, Device dst_device, const void* src, Device src_device, size
 
 }  // namespace
 
+void* workspace_allocate(size_t nbytes) { return device_allocate(nbytes); }
+void workspace_release(void* ptr, size_t nbytes) { device_deallocate(ptr, nbytes); }
+
+namespace {
+std::atomic<bool> g_initialized{false};
+}  // namespace
+
 void init() {
   static std::once_flag once;
   std::call_once(once, [] {
     if (!available()) throw CudaError("no CUDA device: this machine has no GPU or no driver");
     register_cuda_allocator({device_allocate, device_deallocate, copy});
     register_cuda_tensor_ops({copy_strided, fill});
+    g_initialized = true;
   });
 }
+
+bool initialized() { return g_initialized; }
 
 namespace {
 std::atomic<bool> g_allow_tf32{false};

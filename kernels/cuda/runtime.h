@@ -23,6 +23,8 @@ bool available();        // device_count() > 0
 std::string device_name(int device = 0);
 // Registers the device allocator with the tensor layer (idempotent). Throws CudaError when no GPU.
 void init();
+// Whether init() has run in this process (no CUDA tensor can exist before it; false in a CPU-only build).
+bool initialized();
 // Waits for every queued kernel and copy; throws CudaError for an asynchronous kernel fault.
 void synchronize();
 

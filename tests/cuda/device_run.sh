@@ -8,7 +8,7 @@
 #   tests/cuda/device_run.sh stage build-cuda-attn   # binaries + their libraries -> .devattn/
 #   (.devattn/ is listed in .git/info/exclude)
 # On the device, with `carry: [".devattn"]`, from the repository root (configs/ is read there):
-#   bash .devattn/device_run.sh                 # STAGES="tests model bench torch san" by default
+#   bash .devattn/device_run.sh                 # STAGES="tests model bench gbench mbench mprof torch san" by default
 # Logs and bench.json land in $OUT; the tail of the output has the summary. Each binary runs through the
 # carried ld-linux with --library-path (carried glibc/libstdc++/libgomp/libbenchmark/libcudart, the
 # device's libcublas and driver), so nothing is installed there; under compute-sanitizer, see lib-extra.
@@ -18,7 +18,7 @@ if [ "${1:-}" = stage ]; then
   D=.devattn
   mkdir -p $D/bin $D/lib
   cp $B/tests/cuda/test_cuda_attention $B/tests/ops/test_ops $B/tests/cuda/test_cuda $B/tests/cuda/test_cuda_ops \
-     $B/tests/cuda/test_cuda_model $B/bench/bench_cuda_attention $B/bench/bench_cuda_model $B/bin/vigt-train $B/bin/vigt-infer $B/bin/vigt-eval $D/bin/ && strip $D/bin/*
+     $B/tests/cuda/test_cuda_model $B/tests/cuda/test_cuda_gemm $B/bench/bench_cuda_attention $B/bench/bench_cuda_model $B/bench/bench_cuda_gemm $B/bin/vigt-train $B/bin/vigt-infer $B/bin/vigt-eval $D/bin/ && strip $D/bin/*
   for l in $(ldd $D/bin/* | awk '/=>/ {print $3}' | sort -u | grep -v -e libcublas -e libcuda.so); do cp -L "$l" $D/lib/; done
   cp -L /lib64/ld-linux-x86-64.so.2 $D/lib/
   # compute-sanitizer starts the target itself, with the device's own loader and glibc (newer than
@@ -38,14 +38,18 @@ cub=$(find / -name libcublas.so.13 -not -path '/proc/*' 2>/dev/null | head -1)
 LP=$PWD/lib:$(dirname "${cub:-/nonexistent/x}"):${LD_LIBRARY_PATH:-}:/usr/local/nvidia/lib64:/usr/lib/x86_64-linux-gnu
 run=(./lib/ld-linux-x86-64.so.2 --library-path "$LP")  # an array: timeout cannot run a shell function
 nvidia-smi -L
-S=${STAGES:-tests model bench mbench torch san}
+S=${STAGES:-tests model bench gbench mbench mprof torch san}
 summ() { grep -E "^\[doctest\] (test cases|assertions)" "$1"; grep -E "ERROR|FAILED" "$1" | cut -c1-300 | awk '!seen[substr($0,1,100)]++' | head -"${2:-30}"; }
 if [[ " $S " == *" tests "* ]]; then
   timeout "${T1:-150}" "${run[@]}" bin/test_cuda_attention > "$OUT/attn.log" 2>&1; echo "test_cuda_attention rc=$?"; summ "$OUT/attn.log" 40
   timeout "${T2:-240}" "${run[@]}" bin/test_ops -tc='op/*/cuda,harness/cuda*' > "$OUT/ops.log" 2>&1; echo "test_ops op/*/cuda (with the strided pass) rc=$?"; summ "$OUT/ops.log"
   echo "--- failing test cases:"; grep "^TEST CASE:" "$OUT/ops.log" | awk '{print $3}' | sort | uniq -c
   timeout "${T3:-120}" "${run[@]}" bin/test_cuda > "$OUT/cuda.log" 2>&1; echo "test_cuda rc=$?"; summ "$OUT/cuda.log" 10
+  timeout "${T15:-150}" "${run[@]}" bin/test_cuda_gemm > "$OUT/gemm.log" 2>&1; echo "test_cuda_gemm rc=$?"; summ "$OUT/gemm.log" 10
   timeout "${T4:-240}" "${run[@]}" bin/test_cuda_ops > "$OUT/ops_large.log" 2>&1; echo "test_cuda_ops (large) rc=$?"; summ "$OUT/ops_large.log"
+fi
+if [[ " $S " == *" gtest "* ]]; then  # the CUDA GEMM's own test alone (the tests stage runs it too)
+  timeout "${T15:-150}" "${run[@]}" bin/test_cuda_gemm > "$OUT/gemm.log" 2>&1; echo "test_cuda_gemm rc=$?"; summ "$OUT/gemm.log" 10
 fi
 if [[ " $S " == *" model "* ]]; then
   VIGT_CONFIGS_DIR=$ROOT/configs timeout "${T9:-150}" "${run[@]}" bin/test_cuda_model > "$OUT/model.log" 2>&1; echo "test_cuda_model rc=$?"; summ "$OUT/model.log" 20
@@ -88,6 +92,19 @@ if [[ " $S " == *" mbench "* ]]; then
   VIGT_CONFIGS_DIR=$ROOT/configs timeout "${T11:-240}" "${run[@]}" bin/bench_cuda_model --benchmark_out="$OUT/bench_model.json" --benchmark_out_format=json \
     > "$OUT/bench_model.log" 2>&1; echo "bench_cuda_model rc=$?"
   grep -E "^(paper|tiny|cpu)/|ERROR" "$OUT/bench_model.log" | sed 's/ \+/ /g' | cut -c1-160
+fi
+if [[ " $S " == *" gbench "* ]]; then  # bench_cuda_gemm (cuBLAS in the same run); GBENCH_FILTER picks cases
+  timeout "${T14:-200}" "${run[@]}" bin/bench_cuda_gemm --benchmark_filter="${GBENCH_FILTER:-.}" --benchmark_repetitions="${REPS:-3}" \
+    --benchmark_report_aggregates_only=true > "$OUT/bench_gemm.log" 2>&1; echo "bench_cuda_gemm rc=$?"
+  grep -E "_median|ERROR" "$OUT/bench_gemm.log" | sed 's/ \+/ /g' | cut -c1-170
+fi
+if [[ " $S " == *" mprof "* ]]; then  # per-op split of the GPU steps (every op scope synchronizes: see autograd/profile.h)
+  for f in ${PROF_FILTERS:-paper/tf32/train_step tiny/tf32/train_step paper/tf32/forward}; do
+    n=$(echo $f | tr '/' '_')
+    VIGT_PROFILE=1 VIGT_CONFIGS_DIR=$ROOT/configs timeout "${T13:-150}" "${run[@]}" bin/bench_cuda_model --benchmark_filter="^$f" \
+      > "$OUT/prof_$n.log" 2>&1; echo "VIGT_PROFILE bench_cuda_model $f rc=$?"
+    grep -E "manual_time|^VIGT_PROFILE" "$OUT/prof_$n.log" | head -${PROF_ROWS:-22} | sed 's/ \+/ /g'
+  done
 fi
 if [[ " $S " == *" torch "* ]]; then
   if python3 -c "import torch" 2>/dev/null; then

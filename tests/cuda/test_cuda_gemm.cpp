@@ -106,6 +106,7 @@ struct Case {
   bool broadcast_b = false;  // stride_b = 0: one B for every batch entry
   bool odd_ld = false;       // leading dimensions not multiples of 16 bytes
   bool allow_tf32 = false;
+  int split_k = 0;  // GemmParams::split_k
 };
 
 std::string describe(const Case& c, GemmVariant v) {
@@ -113,7 +114,8 @@ std::string describe(const Case& c, GemmVariant v) {
          (c.ta ? "T" : "N") + (c.tb ? "T" : "N") + " " + std::to_string(c.m) + "x" + std::to_string(c.n) + "x" +
          std::to_string(c.k) + " batch " + std::to_string(c.batch) + (c.broadcast_b ? " (B broadcast)" : "") +
          " alpha " + std::to_string(c.alpha) + " beta " + std::to_string(c.beta) + " epilogue " +
-         std::to_string(int(c.epilogue)) + (c.odd_ld ? " odd ld" : "");
+         std::to_string(int(c.epilogue)) + (c.odd_ld ? " odd ld" : "") +
+         (c.split_k ? " split_k " + std::to_string(c.split_k) : "");
 }
 
 enum class Math { exact, bf16_tc, tf32 };
@@ -176,6 +178,7 @@ double run_case(const Case& c, GemmVariant v, uint32_t seed) {
   p.bias_type = c.out;
   p.residual = has_res ? res.dev.ptr : nullptr;
   p.ld_residual = ldr, p.stride_residual = sr;
+  p.split_k = c.split_k;
   cuda::gemm(p, v);
   VIGT_CUDA_CHECK(cudaDeviceSynchronize());
   const std::vector<float> got = cm.download();
@@ -344,6 +347,49 @@ TEST_CASE("cuda/gemm/long K keeps the argued accumulation error") {
       c.m = 200, c.n = 136, c.k = 4096;
       run_case(c, v, seed++);
     }
+}
+
+// Split-K (GemmParams::split_k): chunk sums in order, the epilogue applied once after them. A Linear's
+// weight gradient over many points (32 x 32 outputs, K = 150001: one output tile, and a K that is no
+// multiple of the chunk, so the remainder chunk runs too) by shape; forced splits with alpha, beta and
+// each epilogue; the bound is the same (k + 8) u as unsplit, since any order of summation stays in it.
+TEST_CASE("cuda/gemm/split-K: few output tiles and a long K, by shape and forced, every epilogue") {
+  if (skip_without_gpu()) return;
+  uint32_t seed = 3000;
+  for (DType in : {DType::f32, DType::bf16})
+    for (GemmVariant v : {GemmVariant::best, GemmVariant::register_tiled, in == DType::bf16 ? GemmVariant::mma_bf16 : GemmVariant::mma_tf32}) {
+      Case c;
+      c.in = in, c.out = DType::f32, c.allow_tf32 = v != GemmVariant::register_tiled;
+      if (!runnable(c, v)) continue;
+      c.m = 32, c.n = 32, c.k = 150001, c.ta = true;  // dW = g^T x
+      run_case(c, v, seed++);
+      for (GemmEpilogue ep : {GemmEpilogue::none, GemmEpilogue::bias_gelu, GemmEpilogue::bias_residual}) {
+        Case f = c;
+        f.m = 37, f.n = 53, f.k = 2000, f.ta = false, f.tb = true, f.split_k = 3, f.epilogue = ep;
+        f.alpha = -0.75f, f.beta = 0.5f, f.out = ep == GemmEpilogue::none ? DType::f32 : in;
+        run_case(f, v, seed++);
+      }
+    }
+}
+
+TEST_CASE("cuda/gemm/split-K is deterministic and refuses a negative split_k") {
+  if (skip_without_gpu()) return;
+  const int64_t m = 48, n = 40, k = 60000;
+  std::mt19937 rng(7);
+  Array a(random_values(size_t(k * m), DType::f32, rng), DType::f32), b(random_values(size_t(k * n), DType::f32, rng), DType::f32);
+  Array c1(std::vector<float>(size_t(m * n), 0.0f), DType::f32), c2(std::vector<float>(size_t(m * n), 0.0f), DType::f32);
+  GemmParams p;
+  p.m = m, p.n = n, p.k = k;
+  p.a = a.dev.ptr, p.lda = m, p.trans_a = true;
+  p.b = b.dev.ptr, p.ldb = n;
+  p.c = c1.dev.ptr, p.ldc = n;
+  cuda::gemm(p);
+  p.c = c2.dev.ptr;
+  cuda::gemm(p);
+  VIGT_CUDA_CHECK(cudaDeviceSynchronize());
+  CHECK(c1.download() == c2.download());
+  p.split_k = -1;
+  CHECK_THROWS_WITH_AS(cuda::gemm(p), doctest::Contains("split_k"), std::invalid_argument);
 }
 
 TEST_CASE("cuda/gemm/broadcast B (stride 0) over a batch") {

@@ -15,6 +15,7 @@
 #include "kernels/cuda/reduce.h"
 #include "kernels/cuda/resize.h"
 #include "kernels/cuda/runtime.h"
+#include "kernels/cuda/workspace.h"
 #include "kernels/cuda/softmax.h"
 
 namespace vigt::cuda {
@@ -29,6 +30,7 @@ int device_count() { return 0; }
 bool available() { return false; }
 std::string device_name(int) { no_cuda("device_name"); }
 void init() { no_cuda("cuda::init"); }
+bool initialized() { return false; }
 void synchronize() { no_cuda("cuda::synchronize"); }
 void set_allow_tf32(bool on) {
   if (on) no_cuda("cuda::set_allow_tf32");
@@ -36,6 +38,8 @@ void set_allow_tf32(bool on) {
 bool allow_tf32() { return false; }
 DeviceAllocatorStats allocator_stats() { return {}; }
 void empty_cache() {}
+void* workspace_allocate(size_t) { no_cuda("cuda::workspace_allocate"); }
+void workspace_release(void*, size_t) {}
 void check(int status, const char* call, const char* file, int line) {
   if (status == 0) return;
   throw CudaError(std::string(file) + ":" + std::to_string(line) + ": " + call + " failed with status " + std::to_string(status) +
