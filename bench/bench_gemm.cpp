@@ -36,7 +36,8 @@ using vigt::cpu::Trans;
 
 struct Case {
   int64_t m, n, k;
-  bool nt;  // B stored n x k (op(B) = B^T), else k x n
+  bool nt;          // B stored n x k (op(B) = B^T), else k x n
+  bool tn = false;  // A stored k x m (op(A) = A^T), else m x k: a Linear's weight gradient g^T x
 };
 
 // Inputs and output of one case, allocated once per benchmark and reused by every iteration.
@@ -88,22 +89,26 @@ using RowMajor = Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::Row
 // One product C = A op(B), all row-major and tightly packed.
 void run_once(Impl impl, const Case& cs, const float* a, const float* b, float* c) {
   const int64_t m = cs.m, n = cs.n, k = cs.k;
-  const int64_t ldb = cs.nt ? k : n;
+  const int64_t lda = cs.tn ? m : k, ldb = cs.nt ? k : n;
   switch (impl) {
     case Impl::onednn:
 #if VIGT_HAVE_DNNL
-      dnnl_sgemm('N', cs.nt ? 'T' : 'N', m, n, k, 1.0f, a, k, b, ldb, 0.0f, c, n);
+      dnnl_sgemm(cs.tn ? 'T' : 'N', cs.nt ? 'T' : 'N', m, n, k, 1.0f, a, lda, b, ldb, 0.0f, c, n);
 #endif
       return;
     case Impl::openblas:
 #if VIGT_HAVE_OPENBLAS
-      cblas_sgemm(CblasRowMajor, CblasNoTrans, cs.nt ? CblasTrans : CblasNoTrans, int(m), int(n), int(k), 1.0f, a,
-                  int(k), b, int(ldb), 0.0f, c, int(n));
+      cblas_sgemm(CblasRowMajor, cs.tn ? CblasTrans : CblasNoTrans, cs.nt ? CblasTrans : CblasNoTrans, int(m), int(n),
+                  int(k), 1.0f, a, int(lda), b, int(ldb), 0.0f, c, int(n));
 #endif
       return;
     case Impl::eigen: {
-      Eigen::Map<const RowMajor> ma(a, m, k);
       Eigen::Map<RowMajor> mc(c, m, n);
+      if (cs.tn) {
+        mc.noalias() = Eigen::Map<const RowMajor>(a, k, m).transpose() * Eigen::Map<const RowMajor>(b, k, n);
+        return;
+      }
+      Eigen::Map<const RowMajor> ma(a, m, k);
       if (cs.nt)
         mc.noalias() = ma * Eigen::Map<const RowMajor>(b, n, k).transpose();
       else
@@ -111,7 +116,8 @@ void run_once(Impl impl, const Case& cs, const float* a, const float* b, float* 
       return;
     }
     default:
-      vigt::cpu::sgemm(Trans::no, cs.nt ? Trans::yes : Trans::no, m, n, k, 1.0f, a, k, b, ldb, 0.0f, c, n,
+      vigt::cpu::sgemm(cs.tn ? Trans::yes : Trans::no, cs.nt ? Trans::yes : Trans::no, m, n, k, 1.0f, a, lda, b, ldb,
+                       0.0f, c, n,
                        variant_of(impl));
   }
 }
@@ -208,7 +214,7 @@ void bench_sgemm_batched(benchmark::State& state, Impl impl, Case cs, int64_t ba
 }
 
 std::string case_name(const char* impl, const char* op, const Case& cs, int threads, int64_t batch = 0) {
-  std::string name = std::string(impl) + "/" + op + "/" + (cs.nt ? "NT" : "NN") + "/";
+  std::string name = std::string(impl) + "/" + op + "/" + (cs.tn ? "T" : "N") + (cs.nt ? "T" : "N") + "/";
   if (batch > 0) name += std::to_string(batch) + "x";
   name += std::to_string(cs.m) + "x" + std::to_string(cs.n) + "x" + std::to_string(cs.k);
   return name + "/threads:" + std::to_string(threads);
@@ -234,9 +240,11 @@ void register_all() {
   const Case big[] = {{1024, 1024, 1024, false}, {2048, 2048, 2048, false}, {2304, 768, 768, false},
                       {2304, 3072, 768, false},  {1024, 1024, 4096, false}};
   // The ViT block's linears (bench_vit_block: 6 x 216 tokens, E 384): forward x W^T is NT, the backward's
-  // dX = g W is NN; K = 384 or 1536, so one or two KC blocks.
-  const Case vit[] = {{1296, 1152, 384, true}, {1296, 1536, 384, true}, {1296, 384, 1536, true},
-                      {1296, 384, 1152, false}, {1296, 1536, 384, false}};
+  // dX = g W is NN; K = 384 or 1536, so one or two KC blocks. The weight gradient dW = g^T x is TN with
+  // K = the 1296 tokens.
+  const Case vit[] = {{1296, 1152, 384, true},       {1296, 1536, 384, true},       {1296, 384, 1536, true},
+                      {1296, 384, 1152, false},      {1296, 1536, 384, false},      {1152, 384, 1296, false, true},
+                      {1536, 384, 1296, false, true}, {384, 1536, 1296, false, true}, {384, 384, 1296, false, true}};
   for (const Case& cs : vit)
     for (int t : {1, 2})
       for (Impl impl : impls) {
