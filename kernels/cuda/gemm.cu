@@ -315,7 +315,7 @@ int device_sms() {
 }
 
 // How many K chunks to split p into (1: no split). Only single products on the default stream (the
-// workspace's reuse rule, runtime.h); the teaching rungs below register_tiled run as written.
+// workspace's reuse rule, workspace.h); the teaching rungs below register_tiled run as written.
 int64_t split_parts(const GemmParams& p, GemmVariant v, cudaStream_t s) {
   if (p.split_k == 1 || p.batch != 1 || s != nullptr || p.k < 64) return 1;
   if (v == GemmVariant::naive || v == GemmVariant::smem_tiled || v == GemmVariant::cublas) return 1;
