@@ -58,6 +58,8 @@ std::vector<std::pair<double, double>> curve(const fs::path& dir) {
     auto j = nlohmann::json::parse(line);
     REQUIRE(j.at("step").get<int64_t>() == expect++);
     REQUIRE(j.contains("lr"));
+    REQUIRE(j.at("data_s").get<double>() >= 0);
+    REQUIRE(j.at("data_s").get<double>() <= j.at("time_s").get<double>());
     out.emplace_back(j.at("loss").get<double>(), j.at("grad_norm").get<double>());
   }
   return out;
@@ -79,6 +81,19 @@ TEST_CASE("train/the loss falls on synthetic data (micro, 40 steps)") {
   // of 1024 queries, about 0.02).
   CHECK(last < 0.9 * first);
   CHECK(fs::exists(d / "summary.json"));
+  {  // the time split: every phase present, none negative, together no more than the run's wall time
+    std::ifstream sin(d / "summary.json");
+    const auto summary = nlohmann::json::parse(sin);
+    REQUIRE(summary.contains("time_split_s"));
+    double phases = 0;
+    for (const char* k : {"data", "compute", "comm_wait", "optimizer", "validation", "checkpoint"}) {
+      const double t = summary["time_split_s"].at(k).get<double>();
+      CHECK(t >= 0);
+      phases += t;
+    }
+    CHECK(summary["time_split_s"]["compute"].get<double>() > 0);
+    CHECK(phases <= summary["seconds"].get<double>());
+  }
   CHECK(fs::exists(d / "best.safetensors"));
   CHECK(vigt::apps::list_checkpoints(d).size() == 2);  // keep_last = 2
   // The last step validates: loss, and depth rendered along the validation frames' LiDAR rays.

@@ -528,7 +528,10 @@ int main(int argc, char** argv) {
       const double mfu = gflops / (tcfg.peak_gflops * double(world));
       last_loss = loss_value;
 
+      // data_s: how long the step waited for its batch (the loader prepares batches ahead; a data_s near
+      // time_s means the input pipeline, not the model, sets the pace).
       nlohmann::json m = {{"step", step}, {"loss", loss_value}, {"lr", lr}, {"grad_norm", grad_norm}, {"time_s", dt},
+                          {"data_s", std::chrono::duration<double>(t_loaded - t0).count()},
                           {"samples_per_s", samples_per_s}, {"gflops", gflops}, {"mfu", mfu}, {"skipped", skipped}};
       if (world > 1) {
         m["ranks"] = world;
@@ -596,7 +599,11 @@ int main(int argc, char** argv) {
     timing.total = total;
     nlohmann::json summary = {{"steps", step}, {"final_loss", last_loss}, {"best_val_loss", meta.best_val_loss < 1e299 ? nlohmann::json(meta.best_val_loss) : nlohmann::json(nullptr)},
                               {"seconds", total}, {"bad_steps", meta.bad_steps}, {"interrupted", interrupted},
-                              {"parameters", model.num_parameters(true)}, {"data", data_spec}, {"seed", seed}};
+                              {"parameters", model.num_parameters(true)}, {"data", data_spec}, {"seed", seed},
+                              // This rank's wall time by phase, over the steps this process ran.
+                              {"time_split_s", {{"data", timing.data}, {"compute", timing.compute}, {"comm_wait", timing.comm_wait},
+                                                {"optimizer", timing.optimizer}, {"validation", timing.validation},
+                                                {"checkpoint", timing.checkpoint}}}};
     if (world > 1) {
       // Per-rank timing (docs/distributed.md reads it): every rank's totals, printed by rank 0.
       const CommStats cs = comm->stats();
@@ -632,6 +639,9 @@ int main(int argc, char** argv) {
       if (lead) std::fprintf(stderr, "interrupted: saved %s; continue with --resume %s\n", checkpoint_path(out_dir, step).string().c_str(), out_dir.c_str());
       return 130;
     }
+    if (lead && world == 1)
+      std::fprintf(stderr, "time (s): data wait %.1f, forward+backward %.1f, optimizer %.1f, validation %.1f, checkpoints %.1f\n", timing.data,
+                   timing.compute, timing.optimizer, timing.validation, timing.checkpoint);
     if (lead) std::fprintf(stderr, "done: %lld steps in %.1f s; results in %s (metrics.jsonl, summary.json, checkpoints)\n", (long long)step, total, out_dir.c_str());
     return 0;
   } catch (const CollectiveError& e) {
