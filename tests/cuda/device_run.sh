@@ -118,7 +118,7 @@ if [[ " $S " == *" san "* ]]; then
   export LD_LIBRARY_PATH=$PWD/lib-extra:$(dirname "${cub:-/nonexistent/x}"):${LD_LIBRARY_PATH:-}
   timeout "${T7:-200}" "$CS" --tool memcheck --error-exitcode 9 bin/test_cuda_attention > "$OUT/san_attn.log" 2>&1; echo "memcheck test_cuda_attention rc=$?"
   grep -E "ERROR SUMMARY|^\[doctest\] test cases" "$OUT/san_attn.log"
-  for t in test_cuda_model test_cuda; do
+  for t in test_cuda_model test_cuda test_cuda_gemm; do
     VIGT_CONFIGS_DIR=$ROOT/configs timeout "${T12:-150}" "$CS" --tool memcheck --error-exitcode 9 bin/$t > "$OUT/san_$t.log" 2>&1; echo "memcheck $t rc=$?"
     grep -E "ERROR SUMMARY|^\[doctest\] test cases" "$OUT/san_$t.log"
   done
