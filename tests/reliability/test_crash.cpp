@@ -66,7 +66,7 @@ std::vector<std::string> curve(const fs::path& dir) {
   std::string line;
   while (std::getline(in, line)) {
     nlohmann::json j = nlohmann::json::parse(line);
-    for (const char* k : {"time_s", "samples_per_s", "gflops", "mfu", "grad_norm"}) j.erase(k);
+    for (const char* k : {"time_s", "data_s", "samples_per_s", "gflops", "mfu", "grad_norm"}) j.erase(k);
     out.push_back(j.dump());
   }
   return out;
