@@ -321,9 +321,13 @@ int64_t split_parts(const GemmParams& p, GemmVariant v, cudaStream_t s) {
   if (v == GemmVariant::naive || v == GemmVariant::smem_tiled || v == GemmVariant::cublas) return 1;
   if (p.split_k > 1) return std::min<int64_t>(p.split_k, p.k / 32);
   if (p.k < 2 * kSplitMinChunk) return 1;
+  // Only products that leave most of the GPU idle (fewer tiles than half the SMs; a ViT linear's 120
+  // tiles already fill it), and into no more chunks than one wave of 2 blocks per SM holds: a second,
+  // partly filled wave would cost more than the split gains.
   const int64_t tiles = ((p.m + kSplitTile - 1) / kSplitTile) * ((p.n + kSplitTile - 1) / kSplitTile);
-  const int64_t want = (2 * int64_t(device_sms()) + tiles - 1) / tiles;  // ~2 blocks per SM in all
-  return std::clamp<int64_t>(std::min(want, p.k / kSplitMinChunk), 1, kSplitMaxParts);
+  const int64_t sms = device_sms();
+  if (2 * tiles > sms) return 1;
+  return std::clamp<int64_t>(std::min(2 * sms / tiles, p.k / kSplitMinChunk), 1, kSplitMaxParts);
 }
 
 // c = epilogue(sum over s < parts of partial[s]), partial [parts, m, n] f32. One thread per element of C.
