@@ -1,20 +1,24 @@
 // The whole ViGT on the GPU (vigt-train / vigt-infer --device cuda): the forward of the paper
-// configuration (6 cameras of 192 x 341, 300K query points) and training steps, in exact f32 and in
-// the TF32 mode (cuda::set_allow_tf32), against the same model on the CPU where that is affordable.
+// configuration (6 cameras of 192 x 341, 300K query points) and training steps, in exact f32, in the
+// TF32 mode (cuda::set_allow_tf32) and with BF16 autocast (autograd/autocast.h, with TF32 for the f32
+// ops it leaves, as vigt-train --bf16 --tf32), against the same model on the CPU where affordable.
 //
-// Names: <config>/<f32|tf32>/forward/<cams>x<H>x<W>/<points>   encode + decode, no autograd graph;
-//        <config>/<f32|tf32>/train_step/b<B>/<points>           forward + BCE + backward + clip + AdamW;
+// Names: <config>/<f32|tf32|bf16>/forward/<cams>x<H>x<W>/<points>   encode + decode, no autograd graph;
+//        <config>/<f32|tf32|bf16>/train_step/b<B>/<points>           forward + BCE + backward + clip + AdamW;
 //        cpu/tiny/train_step/b1/4096                             the same tiny step on the CPU (baseline).
 // Timing: CUDA events around one call per iteration (the host work of each op - autograd bookkeeping,
 // launches - is inside, as a user sees it), warm-up excluded; run with --benchmark_repetitions=N
 // --benchmark_report_aggregates_only=true and read the medians. Inputs: uniform random images in [-1, 1]
 // and queries uniform in the ROI, labels 0/1 alternating (the time does not depend on the values).
-// Counter peak_mib is the caching allocator's peak device memory during the benchmark.
+// Counter peak_mib is the caching allocator's peak device memory of the process so far: run one case
+// alone (--benchmark_filter) for that case's own peak.
 #include <benchmark/benchmark.h>
 
 #include <chrono>
+#include <optional>
 #include <string>
 
+#include "autograd/autocast.h"
 #include "autograd/engine.h"
 #include "autograd/ops/ops.h"
 #include "cuda_timing.h"
@@ -33,6 +37,16 @@ std::string configs_dir() {
 }
 
 using bench::gpu_ready;
+
+enum class Precision { f32, tf32, bf16 };
+const char* precision_name(Precision p) { return p == Precision::f32 ? "f32" : p == Precision::tf32 ? "tf32" : "bf16"; }
+
+// The device's math modes for one benchmark, restored to exact f32 when it ends.
+struct PrecisionScope {
+  AutocastBf16 autocast;
+  explicit PrecisionScope(Precision p) : autocast(p == Precision::bf16) { cuda::set_allow_tf32(p != Precision::f32); }
+  ~PrecisionScope() { cuda::set_allow_tf32(false); }
+};
 
 struct Inputs {
   std::vector<model::CameraSet> cameras;  // per sample
@@ -76,9 +90,9 @@ void time_loop(benchmark::State& state, Device device, int warmup, F body) {
   }
 }
 
-void forward(benchmark::State& state, const std::string& config, bool tf32, int64_t cams, int64_t points) {
+void forward(benchmark::State& state, const std::string& config, Precision precision, int64_t cams, int64_t points) {
   if (!gpu_ready(state)) return;
-  cuda::set_allow_tf32(tf32);
+  const PrecisionScope mode(precision);
   const model::ViGTConfig cfg = model::ViGTConfig::from_file(configs_dir() + "/" + config + ".json");
   model::ViGT m(cfg, 1);
   m.eval();
@@ -90,44 +104,51 @@ void forward(benchmark::State& state, const std::string& config, bool tf32, int6
     Tensor logits = m.decode(bev, in.queries);                                // [1, N]
     benchmark::DoNotOptimize(logits.raw_data());
   });
-  cuda::set_allow_tf32(false);
 }
 
-void train_step(benchmark::State& state, const std::string& config, bool tf32, Device device, int64_t batch, int64_t cams,
+void train_step(benchmark::State& state, const std::string& config, Precision precision, Device device, int64_t batch, int64_t cams,
                 int64_t points) {
   if (device == Device::cuda && !gpu_ready(state)) return;
-  if (device == Device::cuda) cuda::set_allow_tf32(tf32);
-  const model::ViGTConfig cfg = model::ViGTConfig::from_file(configs_dir() + "/" + config + ".json");
-  model::ViGT m(cfg, 1);
-  m.to(device);
-  nn::AdamW opt(nn::decay_groups(m, 0.05), {1e-4, 0.9, 0.999, 1e-8});
-  const auto params = m.parameters(true);
-  const Inputs in = random_inputs(cfg, batch, cams, points, device);
-  time_loop(state, device, 2, [&] {
-    opt.zero_grad();
-    Tensor loss = binary_cross_entropy_with_logits(m.decode(m.encode(in.cameras), in.queries), in.labels);
-    backward(loss);
-    nn::clip_grad_norm(params, 1.0);  // reads the norm back: one host sync, as vigt-train's step
-    opt.step(1e-4);
-  });
-  if (device == Device::cuda) cuda::set_allow_tf32(false);
+  std::optional<PrecisionScope> mode;
+  if (device == Device::cuda) mode.emplace(precision);
+  try {  // e.g. out of device memory at a large batch: the case says so, the others still run
+    const model::ViGTConfig cfg = model::ViGTConfig::from_file(configs_dir() + "/" + config + ".json");
+    model::ViGT m(cfg, 1);
+    m.to(device);
+    nn::AdamW opt(nn::decay_groups(m, 0.05), {1e-4, 0.9, 0.999, 1e-8});
+    const auto params = m.parameters(true);
+    const Inputs in = random_inputs(cfg, batch, cams, points, device);
+    time_loop(state, device, 2, [&] {
+      opt.zero_grad();
+      Tensor loss = binary_cross_entropy_with_logits(m.decode(m.encode(in.cameras), in.queries), in.labels);
+      backward(loss);
+      nn::clip_grad_norm(params, 1.0);  // reads the norm back: one host sync, as vigt-train's step
+      opt.step(1e-4);
+    });
+  } catch (const std::exception& e) {
+    state.SkipWithError(e.what());
+  }
 }
 
 void register_all() {
-  for (const bool tf32 : {false, true}) {
-    const std::string mode = tf32 ? "tf32" : "f32";
+  for (const Precision precision : {Precision::f32, Precision::tf32, Precision::bf16}) {
+    const std::string mode = precision_name(precision);
     benchmark::RegisterBenchmark(("paper/" + mode + "/forward/6x192x341/300000").c_str(),
-                                 [=](benchmark::State& s) { forward(s, "paper", tf32, 6, 300000); })
+                                 [=](benchmark::State& s) { forward(s, "paper", precision, 6, 300000); })
         ->UseManualTime()->Unit(benchmark::kMillisecond)->Iterations(5);
     benchmark::RegisterBenchmark(("paper/" + mode + "/train_step/b1/6x192x341/150000").c_str(),
-                                 [=](benchmark::State& s) { train_step(s, "paper", tf32, Device::cuda, 1, 6, 150000); })
+                                 [=](benchmark::State& s) { train_step(s, "paper", precision, Device::cuda, 1, 6, 150000); })
         ->UseManualTime()->Unit(benchmark::kMillisecond)->Iterations(3);
     benchmark::RegisterBenchmark(("tiny/" + mode + "/train_step/b1/6x56x99/8192").c_str(),
-                                 [=](benchmark::State& s) { train_step(s, "tiny", tf32, Device::cuda, 1, 6, 8192); })
+                                 [=](benchmark::State& s) { train_step(s, "tiny", precision, Device::cuda, 1, 6, 8192); })
         ->UseManualTime()->Unit(benchmark::kMillisecond)->Iterations(20);
   }
+  // Issue 7's step target: batch 6 of the paper's 300K queries (150K + 150K) per sample, BF16.
+  benchmark::RegisterBenchmark("paper/bf16/train_step/b6/6x192x341/300000",
+                               [=](benchmark::State& s) { train_step(s, "paper", Precision::bf16, Device::cuda, 6, 6, 300000); })
+      ->UseManualTime()->Unit(benchmark::kMillisecond)->Iterations(3);
   benchmark::RegisterBenchmark("cpu/tiny/f32/train_step/b1/6x56x99/8192",
-                               [](benchmark::State& s) { train_step(s, "tiny", false, Device::cpu, 1, 6, 8192); })
+                               [](benchmark::State& s) { train_step(s, "tiny", Precision::f32, Device::cpu, 1, 6, 8192); })
       ->UseManualTime()->Unit(benchmark::kMillisecond)->Iterations(5);
 }
 

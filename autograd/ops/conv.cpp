@@ -4,6 +4,7 @@
 
 #include <string>
 
+#include "autograd/autocast.h"
 #include "autograd/engine.h"
 #include "autograd/ops/dispatch.h"
 #include "autograd/saved_tensor.h"
@@ -42,13 +43,15 @@ void check_args(const char* op, const Tensor& x, const Tensor& w, const Tensor& 
     throw std::invalid_argument(std::string(op) + ": bias must be [" + std::to_string(out_ch) + "], got " + shape_str(bias.shape()));
 }
 
+// Saves x and the weight the forward's products read (its BF16 copy under autocast); the gradients
+// take x's dtype, which is the parameters' own.
 struct ConvBackward final : Node {
   bool transposed;
   SavedTensor x, w;
   cpu::Conv2dGeometry g;
   bool x_needs, w_needs, b_needs;
-  ConvBackward(bool transposed, const Tensor& x, const Tensor& w, const Tensor& bias, const cpu::Conv2dGeometry& g)
-      : transposed(transposed), x(x), w(w), g(g), x_needs(x.requires_grad()), w_needs(w.requires_grad()),
+  ConvBackward(bool transposed, const Tensor& x, const Tensor& w_used, const Tensor& w, const Tensor& bias, const cpu::Conv2dGeometry& g)
+      : transposed(transposed), x(x), w(w_used), g(g), x_needs(x.requires_grad()), w_needs(w.requires_grad()),
         b_needs(bias.defined() && bias.requires_grad()) {}
   std::string name() const override { return transposed ? "conv_transpose2d_backward" : "conv2d_backward"; }
   void release_saved() override { x.reset(); w.reset(); }
@@ -59,8 +62,8 @@ struct ConvBackward final : Node {
     if (!grads[0].defined()) return {gx, gw, gb};
     const Device dev = xv.device();
     if (x_needs) gx = empty(xv.shape(), xv.dtype(), dev);
-    if (w_needs) gw = empty(wv.shape(), wv.dtype(), dev);
-    if (b_needs) gb = empty({wv.size(transposed ? 1 : 0)}, wv.dtype(), dev);
+    if (w_needs) gw = empty(wv.shape(), xv.dtype(), dev);
+    if (b_needs) gb = empty({wv.size(transposed ? 1 : 0)}, xv.dtype(), dev);
     if (dev == Device::cuda) transposed ? cuda::conv_transpose2d_backward(grads[0], xv, wv, g, gx, gw, gb) : cuda::conv2d_backward(grads[0], xv, wv, g, gx, gw, gb);
     else if (transposed) cpu::conv_transpose2d_backward(grads[0], xv, wv, g, gx, gw, gb);
     else cpu::conv2d_backward(grads[0], xv, wv, g, gx, gw, gb);
@@ -84,9 +87,10 @@ Tensor conv2d(const Tensor& x, const Tensor& w, const Tensor& bias, std::array<i
   int64_t ho, wo;
   cpu::conv2d_output_size(g, x.size(2), x.size(3), ho, wo, "conv2d");
   Tensor out = empty({x.size(0), w.size(0), ho, wo}, x.dtype(), x.device());
-  if (x.device() == Device::cuda) cuda::conv2d_forward(x, w, bias, g, out);
+  const Tensor wp = autograd::autocast_applies(x) ? cast(w, DType::bf16) : w;  // the products' dtype (kernels/cuda/conv.h)
+  if (x.device() == Device::cuda) cuda::conv2d_forward(x, wp, bias, g, out);
   else cpu::conv2d_forward(x, w, bias, g, out);
-  if (autograd::needs_grad({x, w, bias})) autograd::record(std::make_shared<ConvBackward>(false, x, w, bias, g), {x, w, bias}, {out});
+  if (autograd::needs_grad({x, w, bias})) autograd::record(std::make_shared<ConvBackward>(false, x, wp, w, bias, g), {x, w, bias}, {out});
   return out;
 }
 
@@ -105,9 +109,10 @@ Tensor conv_transpose2d(const Tensor& x, const Tensor& w, const Tensor& bias, st
     throw std::invalid_argument("conv_transpose2d: output size " + std::to_string(ho) + "x" + std::to_string(wo) + " is not positive for x " +
                                 shape_str(x.shape()) + " and w " + shape_str(w.shape()));
   Tensor out = empty({x.size(0), w.size(1), ho, wo}, x.dtype(), x.device());
-  if (x.device() == Device::cuda) cuda::conv_transpose2d_forward(x, w, bias, g, out);
+  const Tensor wp = autograd::autocast_applies(x) ? cast(w, DType::bf16) : w;  // the products' dtype (kernels/cuda/conv.h)
+  if (x.device() == Device::cuda) cuda::conv_transpose2d_forward(x, wp, bias, g, out);
   else cpu::conv_transpose2d_forward(x, w, bias, g, out);
-  if (autograd::needs_grad({x, w, bias})) autograd::record(std::make_shared<ConvBackward>(true, x, w, bias, g), {x, w, bias}, {out});
+  if (autograd::needs_grad({x, w, bias})) autograd::record(std::make_shared<ConvBackward>(true, x, wp, w, bias, g), {x, w, bias}, {out});
   return out;
 }
 

@@ -10,6 +10,7 @@
 
 #include <array>
 
+#include "autograd/autocast.h"
 #include "autograd/engine.h"
 #include "autograd/ops/dispatch.h"
 #include "autograd/ops/reduce.h"
@@ -98,10 +99,15 @@ void bmm_into(const Tensor& a, const Tensor& b, const Tensor& c, double beta) {
 }
 
 // y2 [M, out] (contiguous) = x2 [M, in] @ wt [in, out] + b, with the bias added in the GEMM's epilogue
-// (sgemm_bias: no pass that first copies b into every row of y). False when the operands' layout or
-// device does not allow it; the caller then copies the bias and accumulates with beta = 1 (bitwise the same).
+// (sgemm_bias, or the CUDA GEMM's bias epilogue: no pass that first copies b into every row of y).
+// False when the operands' layout does not allow it on the CPU; the caller then copies the bias and
+// accumulates with beta = 1 (bitwise the same).
 bool linear_bias_fused(const Tensor& x2, const Tensor& wt, const Tensor& b, const Tensor& y2) {
-  if (x2.device() != Device::cpu || (x2.dtype() != DType::f32 && x2.dtype() != DType::f64)) return false;
+  if (x2.device() == Device::cuda) {
+    cuda::bmm(x2, wt, y2, 0.0, b);  // the bias in the GEMM's epilogue (or its own pass for f64)
+    return true;
+  }
+  if (x2.dtype() != DType::f32 && x2.dtype() != DType::f64) return false;
   const MatLayout la = layout_of(x2), lb = layout_of(wt);
   if (!la.ok || !lb.ok || (b.shape()[0] > 1 && b.strides()[0] != 1)) return false;
   const int64_t m = x2.shape()[0], k = x2.shape()[1], n = wt.shape()[1];
@@ -159,30 +165,40 @@ struct MatmulBackward final : Node {
   }
 };
 
+// Saves the operands the forward's product read: x as [M, in] and w, both BF16 copies under autocast
+// (autograd/autocast.h), so the gradients are products of the same rounded values.
 struct LinearBackward final : Node {
   SavedTensor x, w;
+  Shape x_shape;
+  DType grad_dtype;  // the dtype of x, w and b themselves (f32 under autocast)
   bool x_needs, w_needs, b_needs;
-  LinearBackward(const Tensor& x, const Tensor& w, const Tensor& b)
-      : x(x), w(w), x_needs(x.requires_grad()), w_needs(w.requires_grad()), b_needs(b.defined() && b.requires_grad()) {}
+  LinearBackward(const Tensor& x2, const Tensor& w_used, const Tensor& x, const Tensor& w, const Tensor& b)
+      : x(x2), w(w_used), x_shape(x.shape()), grad_dtype(w.dtype()), x_needs(x.requires_grad()), w_needs(w.requires_grad()),
+        b_needs(b.defined() && b.requires_grad()) {}
   std::string name() const override { return "linear_backward"; }
   void release_saved() override { x.reset(); w.reset(); }
   std::vector<Tensor> apply(std::vector<Tensor> g) override {
-    const Tensor& xv = x.unpack(name());
-    const Tensor& wv = w.unpack(name());
+    const Tensor& xv = x.unpack(name());  // [M, in]
+    const Tensor& wv = w.unpack(name());  // [out, in]
     const int64_t in = wv.shape()[1];
-    const Tensor g2 = as_2d(g[0]);  // [M, out]
+    const Tensor g2 = as_2d(g[0]);  // [M, out], grad_dtype
+    Tensor g2p = g2;  // the products' operand (BF16 under autocast)
+    if (wv.dtype() != g2.dtype()) {
+      profile::ProfileScope part("linear_backward/autocast_cast");
+      g2p = cast(g2, wv.dtype());
+    }
     Tensor gx, gw, gb;
     // Nested profile rows: which of the three products dominates (a weight gradient over many rows
     // is a long-K product with few output tiles).
     if (x_needs) {
       profile::ProfileScope part("linear_backward/dx", 2.0 * double(g2.shape()[0]) * double(g2.shape()[1]) * double(in));
-      gx = empty(xv.shape(), xv.dtype(), xv.device());
-      bmm_into(g2, wv, view::reshape_view(gx, {g2.shape()[0], in}), 0.0);  // [M, out] @ [out, in]
+      gx = empty(x_shape, grad_dtype, g2.device());
+      bmm_into(g2p, wv, view::reshape_view(gx, {g2.shape()[0], in}), 0.0);  // [M, out] @ [out, in]
     }
     if (w_needs) {
       profile::ProfileScope part("linear_backward/dw", 2.0 * double(g2.shape()[0]) * double(g2.shape()[1]) * double(in));
-      gw = empty(wv.shape(), wv.dtype(), wv.device());
-      bmm_into(view::transpose(g2, 0, 1), as_2d(xv), gw, 0.0);  // [out, M] @ [M, in]
+      gw = empty(wv.shape(), grad_dtype, g2.device());
+      bmm_into(view::transpose(g2p, 0, 1), xv, gw, 0.0);  // [out, M] @ [M, in]
     }
     if (b_needs) {  // column sums of g straight from the kernel (the general reduce walks g column by column)
       profile::ProfileScope part("linear_backward/db");
@@ -249,18 +265,25 @@ Tensor linear(const Tensor& x, const Tensor& w, const Tensor& b) {
     if (b.dim() != 1 || b.shape()[0] != out)
       throw std::invalid_argument("linear: bias " + shape_str(b.shape()) + " must be [" + std::to_string(out) + "] for weight " + shape_str(w.shape()));
   }
-  const Tensor x2 = as_2d(x);  // [M, in]
+  // Under autocast the product reads BF16 copies of x and w and writes f32 (autograd/autocast.h).
+  const bool bf16 = autograd::autocast_applies(x);
+  Tensor x2 = as_2d(x), wp = w;  // [M, in], [out, in]
+  if (bf16) {
+    profile::ProfileScope part("linear/autocast_cast");
+    x2 = cast(x2, DType::bf16);
+    wp = cast(w, DType::bf16);
+  }
   Shape out_shape = x.shape();
   out_shape.back() = out;
   Tensor y = empty(out_shape, x.dtype(), x.device());
   const Tensor y2 = view::reshape_view(y, {x2.shape()[0], out});
-  const Tensor wt = view::transpose(w, 0, 1);  // [in, out], read in place
+  const Tensor wt = view::transpose(wp, 0, 1);  // [in, out], read in place
   if (!(b.defined() && linear_bias_fused(x2, wt, b, y2))) {
     // Bias first, then C = x w^T + C: one pass over y fewer than adding it afterwards.
     if (b.defined()) copy_into(y2, view::expand(b, y2.shape()));
     bmm_into(x2, wt, y2, b.defined() ? 1.0 : 0.0);
   }
-  if (autograd::needs_grad({x, w, b})) autograd::record(std::make_shared<LinearBackward>(x, w, b), {x, w, b}, {y});
+  if (autograd::needs_grad({x, w, b})) autograd::record(std::make_shared<LinearBackward>(x2, wp, x, w, b), {x, w, b}, {y});
   return y;
 }
 

@@ -1,6 +1,7 @@
 #pragma once
 // Every differentiable op, in one include.
 #include "autograd/engine.h"
+#include "autograd/autocast.h"
 #include "autograd/grad_mode.h"
 #include "autograd/ops/attention.h"
 #include "autograd/ops/attention_fused.h"

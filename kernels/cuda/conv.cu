@@ -4,6 +4,8 @@
 //   col[n][(c, ky, kx)][(oy, ox)] = img[n][c][oy * sh - ph + ky][ox * sw - pw + kx]  (0 outside)
 // im2col fills col from img; col2im is its adjoint, img[n][c][y][x] = sum over taps (ky, kx) with
 // oy = (y + ph - ky) / sh, ox = (x + pw - kx) / sw exact and in range of col[...][(c, ky, kx)][(oy, ox)].
+#include <cuda_bf16.h>
+
 #include <algorithm>
 
 #include "kernels/cuda/conv.h"
@@ -22,16 +24,22 @@ struct ColGeometry {
   int64_t c, h, w, ho, wo, kh, kw, sh, sw, ph, pw;
 };
 
-// img [count, C, H, W] (strides is0..is3), col [count, C*kh*kw, Ho*Wo] contiguous.
-template <typename T>
-__global__ void im2col_kernel(ColGeometry g, int64_t count, const T* img, int64_t is0, int64_t is1, int64_t is2, int64_t is3, T* col) {
+// The conversion on the way into a column buffer: f32 -> bf16 rounds to nearest even (BF16 autocast).
+template <typename To, typename From>
+__device__ __forceinline__ To convert_to(From v) { return To(v); }
+template <>
+__device__ __forceinline__ __nv_bfloat16 convert_to<__nv_bfloat16, float>(float v) { return __float2bfloat16_rn(v); }
+
+// img [count, C, H, W] of Ti (strides is0..is3), col [count, C*kh*kw, Ho*Wo] of To, contiguous.
+template <typename Ti, typename To>
+__global__ void im2col_kernel(ColGeometry g, int64_t count, const Ti* img, int64_t is0, int64_t is1, int64_t is2, int64_t is3, To* col) {
   const int64_t p = g.ho * g.wo, k = g.c * g.kh * g.kw, total = count * k * p;
   for (int64_t i = int64_t(blockIdx.x) * blockDim.x + threadIdx.x; i < total; i += int64_t(gridDim.x) * blockDim.x) {
     const int64_t pos = i % p, row = (i / p) % k, n = i / (p * k);
     const int64_t kx = row % g.kw, ky = (row / g.kw) % g.kh, c = row / (g.kw * g.kh);
     const int64_t oy = pos / g.wo, ox = pos % g.wo;
     const int64_t y = oy * g.sh - g.ph + ky, x = ox * g.sw - g.pw + kx;
-    col[i] = (y >= 0 && y < g.h && x >= 0 && x < g.w) ? img[n * is0 + c * is1 + y * is2 + x * is3] : T(0);
+    col[i] = (y >= 0 && y < g.h && x >= 0 && x < g.w) ? convert_to<To>(img[n * is0 + c * is1 + y * is2 + x * is3]) : convert_to<To>(Ti(0.0f));
   }
 }
 
@@ -65,13 +73,19 @@ int64_t group_size(int64_t n, int64_t col_elems_per_image, size_t elem) {
   return std::max<int64_t>(1, std::min<int64_t>(n, budget / std::max<int64_t>(1, col_elems_per_image * int64_t(elem))));
 }
 
+template <typename Ti, typename To>
+void im2col_typed(const ColGeometry& g, const Tensor& img, const Tensor& col) {
+  im2col_kernel<Ti, To><<<detail::grid_for(col.numel()), detail::kThreads>>>(g, img.size(0), static_cast<const Ti*>(img.raw_data()), img.stride(0),
+                                                                             img.stride(1), img.stride(2), img.stride(3), static_cast<To*>(col.raw_data()));
+  detail::check_launch("im2col");
+}
+
+// col's dtype may be bf16 for an f32 img (the conversion happens here, not in a pass of its own).
 void im2col(const ColGeometry& g, const Tensor& img, const Tensor& col) {
-  const int64_t count = img.size(0);
-  VIGT_CUDA_DISPATCH_FLOATING(img.dtype(), "im2col", [&] {
-    im2col_kernel<scalar_t><<<detail::grid_for(col.numel()), detail::kThreads>>>(g, count, img.data<scalar_t>(), img.stride(0), img.stride(1), img.stride(2),
-                                                                                 img.stride(3), col.data<scalar_t>());
-    detail::check_launch("im2col");
-  });
+  if (col.dtype() == DType::bf16 && img.dtype() == DType::f32) return im2col_typed<float, __nv_bfloat16>(g, img, col);
+  if (col.dtype() == DType::bf16 && img.dtype() == DType::bf16) return im2col_typed<__nv_bfloat16, __nv_bfloat16>(g, img, col);
+  if (col.dtype() != img.dtype()) throw std::invalid_argument(std::string("kernels/cuda/conv.cu: im2col from ") + dtype_name(img.dtype()) + " into " + dtype_name(col.dtype()));
+  VIGT_CUDA_DISPATCH_FLOATING(img.dtype(), "im2col", [&] { im2col_typed<scalar_t, scalar_t>(g, img, col); });
 }
 
 void col2im(const ColGeometry& g, const Tensor& col, const Tensor& img) {
@@ -100,29 +114,40 @@ void sum_bias_grad(const Tensor& grad_out, const Tensor& grad_bias) {
   cuda::reduce(ReduceOp::sum, grad_out, {0, 2, 3}, view::reshape_view(grad_bias, {1, grad_bias.numel(), 1, 1}));
 }
 
-void check(const char* op, std::initializer_list<const Tensor*> ts) {
+// The products' dtype is w's; every other tensor (x, out, bias, gradients) shares x's dtype, which is
+// w's except for BF16 autocast: bf16 w with f32 x (autograd/autocast.h), where the products read bf16
+// copies of x / grad_out (converted by im2col, or cast) and write f32.
+DType check(const char* op, const Tensor& w, std::initializer_list<const Tensor*> ts) {
   detail::require_cuda(op, ts);
+  detail::require_cuda(op, {&w});
   const Tensor& first = **ts.begin();
   for (const Tensor* t : ts) {
-    if (t->defined() && t->dtype() != first.dtype()) throw std::invalid_argument(std::string("kernels/cuda/conv.cu: ") + op + ": dtypes differ");
+    if (t->defined() && t->dtype() != first.dtype())
+      throw std::invalid_argument(std::string("kernels/cuda/conv.cu: ") + op + ": dtypes differ (" + dtype_name(first.dtype()) + " and " + dtype_name(t->dtype()) + ")");
   }
+  if (w.dtype() != first.dtype() && !(w.dtype() == DType::bf16 && first.dtype() == DType::f32))
+    throw std::invalid_argument(std::string("kernels/cuda/conv.cu: ") + op + ": a " + dtype_name(w.dtype()) + " weight with " + dtype_name(first.dtype()) + " x");
   if (first.dim() != 4) throw std::invalid_argument(std::string("kernels/cuda/conv.cu: ") + op + ": x must be [N, C, H, W], got " + shape_str(first.shape()));
+  return w.dtype();
 }
+
+// t in the products' dtype (no copy when it already is).
+Tensor in_compute_type(const Tensor& t, DType compute) { return t.dtype() == compute ? t : cast(t, compute); }
 
 }  // namespace
 
 void conv2d_forward(const Tensor& x, const Tensor& w, const Tensor& bias, const Conv2dGeometry& g, const Tensor& out) {
-  check("conv2d", {&x, &w, &bias, &out});
+  const DType ct = check("conv2d", w, {&x, &bias, &out});
   const int64_t n = x.size(0), c = x.size(1), o = w.size(0), ho = out.size(2), wo = out.size(3), p = ho * wo, k = c * g.kh * g.kw;
   if (out.numel() == 0) return;
   const Tensor out3 = view::reshape_view(out, {n, o, p});
   const double beta = init_with_bias(out3, bias);
   const Tensor wm = as_matrix(w, o);  // [O, K]
   const ColGeometry cg = col_geometry(c, x.size(2), x.size(3), ho, wo, g);
-  const int64_t group = group_size(n, k * p, x.element_size());
+  const int64_t group = group_size(n, k * p, dtype_size(ct));
   for (int64_t n0 = 0; n0 < n; n0 += group) {
     const int64_t cnt = std::min(group, n - n0);
-    Tensor col = empty({cnt, k, p}, x.dtype(), Device::cuda);
+    Tensor col = empty({cnt, k, p}, ct, Device::cuda);
     im2col(cg, view::narrow(x, 0, n0, cnt), col);
     bmm(view::expand(wm, {cnt, o, k}), col, view::narrow(out3, 0, n0, cnt), beta);
   }
@@ -130,10 +155,10 @@ void conv2d_forward(const Tensor& x, const Tensor& w, const Tensor& bias, const 
 
 void conv2d_backward(const Tensor& grad_out, const Tensor& x, const Tensor& w, const Conv2dGeometry& g, const Tensor& grad_x,
                      const Tensor& grad_w, const Tensor& grad_bias) {
-  check("conv2d_backward", {&x, &grad_out, &w, &grad_x, &grad_w, &grad_bias});
+  const DType ct = check("conv2d_backward", w, {&x, &grad_out, &grad_x, &grad_w, &grad_bias});
   const int64_t n = x.size(0), c = x.size(1), o = w.size(0), ho = grad_out.size(2), wo = grad_out.size(3), p = ho * wo, k = c * g.kh * g.kw;
   if (grad_bias.defined()) sum_bias_grad(grad_out, grad_bias);
-  const Tensor g3 = view::reshape_view(grad_out.is_contiguous() ? grad_out : contiguous_copy(grad_out), {n, o, p});
+  const Tensor g3 = in_compute_type(view::reshape_view(grad_out.is_contiguous() ? grad_out : contiguous_copy(grad_out), {n, o, p}), ct);
   const Tensor wm = as_matrix(w, o);
   const ColGeometry cg = col_geometry(c, x.size(2), x.size(3), ho, wo, g);
   const int64_t group = group_size(n, k * p, x.element_size());
@@ -141,31 +166,32 @@ void conv2d_backward(const Tensor& grad_out, const Tensor& x, const Tensor& w, c
   const Tensor gwm = grad_w.defined() ? view::reshape_view(grad_w, {o, k}) : Tensor();
   for (int64_t n0 = 0; n0 < n; n0 += group) {
     const int64_t cnt = std::min(group, n - n0);
-    Tensor col = empty({cnt, k, p}, x.dtype(), Device::cuda);
+    Tensor col = empty({cnt, k, p}, ct, Device::cuda);  // im2col(x), the products' operand
     if (grad_w.defined()) {
       im2col(cg, view::narrow(x, 0, n0, cnt), col);
       for (int64_t i = 0; i < cnt; ++i)  // images in order: grad_w += G[n] col[n]^T
         bmm(view::select(g3, 0, n0 + i), view::transpose(view::select(col, 0, i), 0, 1), gwm, 1.0);
     }
     if (grad_x.defined()) {
-      bmm(view::expand(view::transpose(wm, 0, 1), {cnt, k, o}), view::narrow(g3, 0, n0, cnt), col, 0.0);  // col = W^T G
-      col2im(cg, col, view::narrow(grad_x, 0, n0, cnt));
+      const Tensor col_x = ct == x.dtype() ? col : empty({cnt, k, p}, x.dtype(), Device::cuda);  // a product's result: x's dtype
+      bmm(view::expand(view::transpose(wm, 0, 1), {cnt, k, o}), view::narrow(g3, 0, n0, cnt), col_x, 0.0);  // col = W^T G
+      col2im(cg, col_x, view::narrow(grad_x, 0, n0, cnt));
     }
   }
 }
 
 void conv_transpose2d_forward(const Tensor& x, const Tensor& w, const Tensor& bias, const Conv2dGeometry& g, const Tensor& out) {
-  check("conv_transpose2d", {&x, &w, &bias, &out});
+  const DType ct = check("conv_transpose2d", w, {&x, &bias, &out});
   // w [C, O, kh, kw] as [C, O*kh*kw]; col [N, O*kh*kw, H*W] = W^T x[n], then col2im into out.
   const int64_t n = x.size(0), c = x.size(1), o = w.size(1), h = x.size(2), wd = x.size(3), k = o * g.kh * g.kw, p = h * wd;
   if (out.numel() == 0) return;
   const Tensor wm = as_matrix(w, c);  // [C, K]
   const ColGeometry cg = col_geometry(o, out.size(2), out.size(3), h, wd, g);
-  const Tensor x3 = view::reshape_view(x.is_contiguous() ? x : contiguous_copy(x), {n, c, p});
+  const Tensor x3 = in_compute_type(view::reshape_view(x.is_contiguous() ? x : contiguous_copy(x), {n, c, p}), ct);
   const int64_t group = group_size(n, k * p, x.element_size());
   for (int64_t n0 = 0; n0 < n; n0 += group) {
     const int64_t cnt = std::min(group, n - n0);
-    Tensor col = empty({cnt, k, p}, x.dtype(), Device::cuda);
+    Tensor col = empty({cnt, k, p}, x.dtype(), Device::cuda);  // a product's result: x's dtype
     bmm(view::expand(view::transpose(wm, 0, 1), {cnt, k, c}), view::narrow(x3, 0, n0, cnt), col, 0.0);
     col2im(cg, col, view::narrow(out, 0, n0, cnt));
   }
@@ -178,19 +204,19 @@ void conv_transpose2d_forward(const Tensor& x, const Tensor& w, const Tensor& bi
 
 void conv_transpose2d_backward(const Tensor& grad_out, const Tensor& x, const Tensor& w, const Conv2dGeometry& g, const Tensor& grad_x,
                                const Tensor& grad_w, const Tensor& grad_bias) {
-  check("conv_transpose2d_backward", {&x, &grad_out, &w, &grad_x, &grad_w, &grad_bias});
+  const DType ct = check("conv_transpose2d_backward", w, {&x, &grad_out, &grad_x, &grad_w, &grad_bias});
   const int64_t n = x.size(0), c = x.size(1), o = w.size(1), h = x.size(2), wd = x.size(3), k = o * g.kh * g.kw, p = h * wd;
   if (grad_bias.defined()) sum_bias_grad(grad_out, grad_bias);
   const Tensor wm = as_matrix(w, c);  // [C, K]
   // The adjoint of col2im is im2col of grad_out, over the conv geometry (out plane -> x plane).
   const ColGeometry cg = col_geometry(o, grad_out.size(2), grad_out.size(3), h, wd, g);
-  const Tensor x3 = view::reshape_view(x.is_contiguous() ? x : contiguous_copy(x), {n, c, p});
-  const int64_t group = group_size(n, k * p, x.element_size());
+  const Tensor x3 = in_compute_type(view::reshape_view(x.is_contiguous() ? x : contiguous_copy(x), {n, c, p}), ct);
+  const int64_t group = group_size(n, k * p, dtype_size(ct));
   if (grad_w.defined()) cuda::fill(grad_w, 0.0);
   const Tensor gwm = grad_w.defined() ? view::reshape_view(grad_w, {c, k}) : Tensor();
   for (int64_t n0 = 0; n0 < n; n0 += group) {
     const int64_t cnt = std::min(group, n - n0);
-    Tensor col = empty({cnt, k, p}, x.dtype(), Device::cuda);
+    Tensor col = empty({cnt, k, p}, ct, Device::cuda);  // im2col(grad_out), the products' operand
     im2col(cg, view::narrow(grad_out, 0, n0, cnt), col);  // col [cnt, O*kh*kw, H*W]
     if (grad_x.defined())
       bmm(view::expand(wm, {cnt, c, k}), col, view::reshape_view(view::narrow(grad_x, 0, n0, cnt), {cnt, c, p}), 0.0);  // gx[n] = W col[n]

@@ -2,6 +2,11 @@
 // 2-D convolution and transposed convolution on the GPU (f32, f64), forward and backward, mirroring
 // kernels/cpu/conv.h (same shapes, weight layouts, geometry struct and output conventions).
 //
+// The products run in w's dtype. Every other tensor (x, bias, out, grad_out and the gradients) has
+// x's dtype, which is w's, or f32 with a bf16 w: BF16 autocast (autograd/autocast.h), where im2col
+// writes bf16 columns straight from f32 x, grad_out is cast once, and the products accumulate in f32
+// into f32 results (grad_w included, so the f32 master weights get f32 gradients).
+//
 // This first version is explicit im2col + the batched GEMM (kernels/cuda/linalg.h), over groups of
 // images sized so the column buffer stays under 256 MiB; implicit GEMM (no column buffer) is the
 // planned faster path. col2im is a gather - each input pixel sums the (ky, kx) taps that reach it,

@@ -8,6 +8,7 @@
 #include <cuda_bf16.h>
 #include <cuda_fp16.h>
 
+#include <cstdint>
 #include <cstring>
 
 #include "kernels/cuda/copy.h"
@@ -55,7 +56,54 @@ __device__ __forceinline__ void store_from_double(void* base, int64_t off, DType
   }
 }
 
+// f32 <-> bf16 between contiguous tensors, the casts of BF16 autocast (autograd/autocast.h): four
+// elements a thread per step (a 16-byte f32 access, an 8-byte bf16 one) instead of one element
+// through double; the same rounding (nearest even) and so the same bits as the general path.
+// Pointers must be 16-byte (f32) and 8-byte (bf16) aligned; the tail (n % 4) runs element-wise.
+__global__ void f32_to_bf16_kernel(const float* __restrict__ s, __nv_bfloat16* __restrict__ d, int64_t n) {
+  const int64_t stride = int64_t(gridDim.x) * blockDim.x, n4 = n / 4;
+  for (int64_t i = int64_t(blockIdx.x) * blockDim.x + threadIdx.x; i < n4; i += stride) {
+    const float4 v = reinterpret_cast<const float4*>(s)[i];
+    __nv_bfloat162* out = reinterpret_cast<__nv_bfloat162*>(d) + 2 * i;
+    out[0] = __floats2bfloat162_rn(v.x, v.y);
+    out[1] = __floats2bfloat162_rn(v.z, v.w);
+  }
+  for (int64_t i = 4 * n4 + int64_t(blockIdx.x) * blockDim.x + threadIdx.x; i < n; i += stride) d[i] = __float2bfloat16_rn(s[i]);
+}
+
+__global__ void bf16_to_f32_kernel(const __nv_bfloat16* __restrict__ s, float* __restrict__ d, int64_t n) {
+  const int64_t stride = int64_t(gridDim.x) * blockDim.x, n4 = n / 4;
+  for (int64_t i = int64_t(blockIdx.x) * blockDim.x + threadIdx.x; i < n4; i += stride) {
+    const __nv_bfloat162* in = reinterpret_cast<const __nv_bfloat162*>(s) + 2 * i;
+    const float2 lo = __bfloat1622float2(in[0]), hi = __bfloat1622float2(in[1]);
+    reinterpret_cast<float4*>(d)[i] = make_float4(lo.x, lo.y, hi.x, hi.y);
+  }
+  for (int64_t i = 4 * n4 + int64_t(blockIdx.x) * blockDim.x + threadIdx.x; i < n; i += stride) d[i] = __bfloat162float(s[i]);
+}
+
+bool aligned(const void* p, uintptr_t bytes) { return reinterpret_cast<uintptr_t>(p) % bytes == 0; }
+
+// True when it handled the copy (a contiguous f32 <-> bf16 pair with aligned pointers).
+bool copy_contiguous_f32_bf16(const Tensor& dst, const Tensor& src) {
+  if (!dst.is_contiguous() || !src.is_contiguous()) return false;
+  const int64_t n = dst.numel();
+  if (src.dtype() == DType::f32 && dst.dtype() == DType::bf16 && aligned(src.raw_data(), 16) && aligned(dst.raw_data(), 8)) {
+    f32_to_bf16_kernel<<<detail::grid_for((n + 3) / 4), detail::kThreads>>>(static_cast<const float*>(src.raw_data()),
+                                                                            static_cast<__nv_bfloat16*>(dst.raw_data()), n);
+    detail::check_launch("f32_to_bf16_kernel");
+    return true;
+  }
+  if (src.dtype() == DType::bf16 && dst.dtype() == DType::f32 && aligned(src.raw_data(), 8) && aligned(dst.raw_data(), 16)) {
+    bf16_to_f32_kernel<<<detail::grid_for((n + 3) / 4), detail::kThreads>>>(static_cast<const __nv_bfloat16*>(src.raw_data()),
+                                                                            static_cast<float*>(dst.raw_data()), n);
+    detail::check_launch("bf16_to_f32_kernel");
+    return true;
+  }
+  return false;
+}
+
 void copy_convert(const Tensor& dst, const Tensor& src) {
+  if (copy_contiguous_f32_bf16(dst, src)) return;
   void* d = dst.raw_data();
   const void* s = src.raw_data();
   const DType dt = dst.dtype(), st = src.dtype();

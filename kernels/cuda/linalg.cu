@@ -4,6 +4,7 @@
 #include "kernels/cuda/gemm.h"
 #include "kernels/cuda/launch.cuh"
 #include "kernels/cuda/linalg.h"
+#include "tensor/view.h"
 
 namespace vigt::cuda {
 
@@ -77,9 +78,9 @@ void strided_gemm(const Tensor& a, const Tensor& b, const Tensor& c, double beta
   detail::check_launch("strided_gemm_kernel");
 }
 
-// f32 through the GEMM: batch dims merged where the strides allow, the innermost merged run one
-// batched call (the CPU's bmm_typed plan).
-void gemm_f32(Tensor a, Tensor b, const Tensor& c, double beta, const Shape& batch) {
+// f32 and bf16 through the GEMM: batch dims merged where the strides allow, the innermost merged run
+// one batched call (the CPU's bmm_typed plan). a and b share a dtype; c is f32, or bf16 for bf16 a.
+void gemm_f32_bf16(Tensor a, Tensor b, const Tensor& c, double beta, const Shape& batch, const Tensor& bias) {
   const int64_t nd = a.dim();
   const int64_t m = a.shape()[nd - 2], k = a.shape()[nd - 1], n = b.shape()[nd - 1];
   MatLayout la = layout_of(a), lb = layout_of(b);
@@ -100,22 +101,30 @@ void gemm_f32(Tensor a, Tensor b, const Tensor& c, double beta, const Shape& bat
   p.trans_b = lb.trans;
   p.ldc = std::max<int64_t>(n, 1);
   p.beta = float(beta);
+  p.a_type = p.b_type = a.dtype();
+  p.c_type = c.dtype();
   p.allow_tf32 = allow_tf32();  // off by default: exact f32, CPU parity (runtime.h)
+  if (bias.defined()) {
+    p.epilogue = GemmEpilogue::bias;
+    p.bias = bias.raw_data();
+    p.bias_type = bias.dtype();
+  }
   p.batch = inner;
   p.stride_a = ix.strides[0][pd - 1];
   p.stride_b = ix.strides[1][pd - 1];
   p.stride_c = ix.strides[2][pd - 1];
-  const float* ap = a.data<float>();
-  const float* bp = b.data<float>();
-  float* cp = c.data<float>();
+  const char* ap = static_cast<const char*>(a.raw_data());
+  const char* bp = static_cast<const char*>(b.raw_data());
+  char* cp = static_cast<char*>(c.raw_data());
+  const int64_t ea = int64_t(a.element_size()), ec = int64_t(c.element_size());
   int64_t idx[detail::kMaxDims] = {};
   for (int64_t o = 0; o < outer; ++o) {
     int64_t off[3] = {0, 0, 0};
     for (int d = 0; d < pd - 1; ++d)
       for (int q = 0; q < 3; ++q) off[q] += idx[d] * ix.strides[q][d];
-    p.a = ap + off[0];
-    p.b = bp + off[1];
-    p.c = cp + off[2];
+    p.a = ap + off[0] * ea;
+    p.b = bp + off[1] * ea;
+    p.c = cp + off[2] * ec;
     gemm(p, GemmVariant::best);
     for (int d = pd - 2; d >= 0; --d) {
       if (++idx[d] < ix.shape[d]) break;
@@ -126,17 +135,32 @@ void gemm_f32(Tensor a, Tensor b, const Tensor& c, double beta, const Shape& bat
 
 }  // namespace
 
-void bmm(const Tensor& a, const Tensor& b, const Tensor& c, double beta) {
-  detail::require_cuda("matmul", {&a, &b, &c});
+void bmm(const Tensor& a, const Tensor& b, const Tensor& c, double beta, const Tensor& bias_in) {
+  detail::require_cuda("matmul", {&a, &b, &c, &bias_in});
   if (a.dim() < 2 || b.dim() != a.dim() || c.dim() != a.dim())
     throw std::invalid_argument("kernels/cuda/linalg.cu: bmm needs [batch..., m, k] x [batch..., k, n] of one rank, got " + shape_str(a.shape()) + " x " +
                                 shape_str(b.shape()));
   if (!c.is_contiguous()) throw std::invalid_argument("kernels/cuda/linalg.cu: bmm output must be contiguous");
   if (c.numel() == 0) return;
   const Shape batch(a.shape().begin(), a.shape().end() - 2);
-  if (a.dtype() == DType::f32) return gemm_f32(a, b, c, beta, batch);
+  if (b.dtype() != a.dtype()) throw std::invalid_argument(std::string("kernels/cuda/linalg.cu: matmul: operand dtypes differ: ") + dtype_name(a.dtype()) + " and " + dtype_name(b.dtype()));
+  const bool c_ok = c.dtype() == a.dtype() || (a.dtype() == DType::bf16 && c.dtype() == DType::f32);
+  if (!c_ok) throw std::invalid_argument(std::string("kernels/cuda/linalg.cu: matmul: a ") + dtype_name(a.dtype()) + " product cannot write a " + dtype_name(c.dtype()) + " result");
+  Tensor bias;
+  if (bias_in.defined()) {
+    if (bias_in.dim() != 1 || bias_in.size(0) != c.shape().back() || bias_in.dtype() != c.dtype())
+      throw std::invalid_argument("kernels/cuda/linalg.cu: matmul bias " + shape_str(bias_in.shape()) + " " + dtype_name(bias_in.dtype()) + " for a " +
+                                  shape_str(c.shape()) + " " + dtype_name(c.dtype()) + " result");
+    bias = bias_in.is_contiguous() ? bias_in : contiguous_copy(bias_in);
+  }
+  if (a.dtype() == DType::f32 || a.dtype() == DType::bf16) return gemm_f32_bf16(a, b, c, beta, batch, bias);
+  if (bias.defined()) {  // the f64 kernel has no epilogue: the bias pass first, then accumulate
+    if (beta != 0.0) throw std::invalid_argument("kernels/cuda/linalg.cu: an f64 matmul takes a bias only with beta = 0");
+    copy_into(c, view::expand(bias, c.shape()));
+    return strided_gemm<double>(a, b, c, 1.0, batch);
+  }
   if (a.dtype() == DType::f64) return strided_gemm<double>(a, b, c, beta, batch);
-  throw std::invalid_argument(std::string("kernels/cuda/linalg.cu: matmul: expected f32 or f64, got ") + dtype_name(a.dtype()));
+  throw std::invalid_argument(std::string("kernels/cuda/linalg.cu: matmul: expected f32, bf16 or f64, got ") + dtype_name(a.dtype()));
 }
 
 }  // namespace vigt::cuda

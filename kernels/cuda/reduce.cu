@@ -1,11 +1,16 @@
 // Reductions: see reduce.h for the contract and the determinism argument.
 //
-// Two kernels, picked from the shapes only:
+// Three kernels, picked from the shapes only:
 //  - one thread per output, walking its reduced elements in index order: for short reductions,
-//    and for reductions over outer dims (the bias gradient: sum over rows of [M, C]), where
-//    neighbouring threads own neighbouring outputs and so read neighbouring addresses;
+//    and for reductions over outer dims into many outputs, where neighbouring threads own
+//    neighbouring outputs and so read neighbouring addresses;
 //  - one block per output, thread t taking elements t, t + 256, ... and a fixed tree at the end:
-//    for long reductions along the fastest dim (coalesced reads within the block).
+//    for long reductions along the fastest dim (coalesced reads within the block);
+//  - column strips, for sums of >= 256 elements over outer dims into fewer than 64K outputs (a
+//    Linear's bias gradient: the column sums of g [150K points, 32]): one thread per output would
+//    leave the GPU idle (32 threads walking 150K rows), one block per output reads a 4-byte column
+//    out of every 32-byte sector. Instead blocks of 32 outputs x 8 row lanes sum fixed chunks of kChunkRows reduced
+//    elements into a double partial per (chunk, output), and a second pass adds the chunks in order.
 #include <cfloat>
 
 #include "kernels/cuda/launch.cuh"
@@ -89,6 +94,49 @@ __global__ void reduce_per_block(StridedIndexer<2> kept, StridedIndexer<1> red, 
   }
 }
 
+// Column strips, pass 1. Block (bx, by) owns outputs o = bx * 32 + tx and reduced elements
+// [by * kChunkRows, (by + 1) * kChunkRows); lane ty takes every 8th of them in order, then a fixed
+// tree over the 8 lanes writes partial[by * n_out + o] (double). Same arguments as reduce_per_thread.
+constexpr int kStripOutputs = 32, kStripLanes = 8;
+constexpr int64_t kChunkRows = 1024;
+
+template <typename T>
+__global__ void sum_column_strips(StridedIndexer<2> kept, StridedIndexer<1> red, int64_t n_out, int64_t n_red, const T* x, double* partial) {
+  __shared__ double scratch[kStripLanes][kStripOutputs];
+  const int tx = threadIdx.x, ty = threadIdx.y;
+  const int64_t o = int64_t(blockIdx.x) * kStripOutputs + tx;
+  const int64_t begin = int64_t(blockIdx.y) * kChunkRows, end = min(n_red, begin + kChunkRows);
+  double acc = 0;
+  if (o < n_out) {
+    int64_t ko[2];
+    kept.offsets(o, ko);
+    for (int64_t j = begin + ty; j < end; j += kStripLanes) {
+      int64_t ro[1];
+      red.offsets(j, ro);
+      acc += double(x[ko[0] + ro[0]]);
+    }
+  }
+  scratch[ty][tx] = acc;
+  __syncthreads();
+  for (int s = kStripLanes / 2; s > 0; s >>= 1) {
+    if (ty < s) scratch[ty][tx] += scratch[ty + s][tx];
+    __syncthreads();
+  }
+  if (ty == 0 && o < n_out) partial[int64_t(blockIdx.y) * n_out + o] = scratch[0][tx];
+}
+
+// Column strips, pass 2: out[o] = sum over chunks c = 0, 1, ... of partial[c * n_out + o].
+template <typename T>
+__global__ void sum_chunk_partials(StridedIndexer<2> kept, int64_t n_out, int64_t chunks, const double* partial, T* out) {
+  for (int64_t o = int64_t(blockIdx.x) * blockDim.x + threadIdx.x; o < n_out; o += int64_t(gridDim.x) * blockDim.x) {
+    double acc = 0;
+    for (int64_t c = 0; c < chunks; ++c) acc += partial[c * n_out + o];
+    int64_t ko[2];
+    kept.offsets(o, ko);
+    out[ko[1]] = T(acc);
+  }
+}
+
 // x: n contiguous elements; block b writes partial[b] = sum of x[i]^2 over [b*chunk, (b+1)*chunk).
 template <typename T>
 __global__ void squares_partial(const T* x, int64_t n, int64_t chunk, double* partial) {
@@ -143,11 +191,23 @@ void reduce(ReduceOp op, const Tensor& x, const std::vector<int64_t>& dims, cons
   if (n_out == 0) return;
   const auto kept = detail::make_indexer<2>(kept_shape, {&kept_x, &kept_out}, "reduce");
   const auto red = detail::make_indexer<1>(red_shape, {&red_x}, "reduce");
-  const bool per_thread = n_red <= 32 || (!fastest_reduced && n_out >= 4096);
+  // A thread per output fills the GPU only with ~64K outputs or more (132 SMs x 2048 threads / 4);
+  // below that a long sum over outer dims is split over rows (strips). A bias gradient of the ViT's
+  // fc1 (4096 outputs over 1878 rows) took ~1 ms as 4096 serial walks, 16 blocks on 132 SMs.
+  const int64_t chunks = (n_red + kChunkRows - 1) / kChunkRows;
+  const bool strips = op == ReduceOp::sum && !fastest_reduced && n_red >= 256 && n_out < 65536 && chunks <= 65535;
+  const bool per_thread = !strips && (n_red <= 32 || (!fastest_reduced && n_out >= 4096));
   VIGT_CUDA_DISPATCH_FLOATING(x.dtype(), "reduce", [&] {
     const scalar_t* xp = x.data<scalar_t>();
     scalar_t* op_ = out.data<scalar_t>();
-    if (per_thread) {
+    if (strips) {
+      Tensor partial = empty({chunks, n_out}, DType::f64, Device::cuda);  // from the caching pool
+      const dim3 grid(unsigned((n_out + kStripOutputs - 1) / kStripOutputs), unsigned(chunks));
+      sum_column_strips<scalar_t><<<grid, dim3(kStripOutputs, kStripLanes)>>>(kept, red, n_out, n_red, xp, partial.data<double>());
+      detail::check_launch("sum_column_strips");
+      sum_chunk_partials<scalar_t><<<detail::grid_for(n_out), kBlock>>>(kept, n_out, chunks, partial.data<double>(), op_);
+      detail::check_launch("sum_chunk_partials");
+    } else if (per_thread) {
       reduce_per_thread<scalar_t><<<detail::grid_for(n_out), kBlock>>>(kept, red, n_out, n_red, xp, op_, op);
       detail::check_launch("reduce_per_thread");
     } else {

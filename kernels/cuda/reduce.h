@@ -12,8 +12,9 @@ using cpu::ReduceOp;
 // out (keepdim layout: x's shape with every reduced dim set to 1, any strides) = op over `dims`
 // of x (any strides). Sums accumulate in double, as on the CPU; max/min give NaN when the
 // reduced set holds a NaN. Deterministic: each output is reduced by one thread (serially, in
-// index order) or one block (a fixed split and a fixed tree), chosen from the shapes alone, so the
-// same inputs give the same bits on every run. No atomics.
+// index order), one block (a fixed split and a fixed tree), or - long sums over outer dims into few
+// outputs - fixed chunks summed in a fixed tree and then in chunk order, chosen from the shapes
+// alone, so the same inputs give the same bits on every run. No atomics.
 void reduce(ReduceOp op, const Tensor& x, const std::vector<int64_t>& dims, const Tensor& out);
 
 // sum of x^2 over every element of the cuda tensor x, accumulated in double in a fixed order

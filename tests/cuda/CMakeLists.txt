@@ -5,6 +5,8 @@ vigt_test(test_cuda SOURCES test_cuda_runtime.cpp test_cuda_tensor.cpp DEPS vigt
 vigt_test(test_cuda_ops SOURCES test_cuda_ops_large.cpp ${VIGT_TESTS_DIR}/ops/op_harness.cpp DEPS vigt_autograd LABELS cuda)
 # The fused attention (kernels/cuda/attention.h, a plain C++ header: built everywhere, skipping without a GPU).
 vigt_test(test_cuda_attention SOURCES test_cuda_attention.cpp DEPS vigt_autograd vigt_kernels_cuda LABELS cuda)
+# BF16 autocast (autograd/autocast.h) against its definition in f64; the CPU half runs everywhere.
+vigt_test(test_cuda_autocast SOURCES test_cuda_autocast.cpp DEPS vigt_autograd vigt_kernels_cuda LABELS cuda)
 # The same kernels' source run on the CPU under an emulation of the CUDA features they use
 # (tests/cuda/emulate): their logic is checked where no GPU exists. Needs the CUDA headers (cuda_bf16.h).
 if(VIGT_HAVE_CUDA)

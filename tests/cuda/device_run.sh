@@ -18,7 +18,7 @@ if [ "${1:-}" = stage ]; then
   D=.devattn
   mkdir -p $D/bin $D/lib
   cp $B/tests/cuda/test_cuda_attention $B/tests/ops/test_ops $B/tests/cuda/test_cuda $B/tests/cuda/test_cuda_ops \
-     $B/tests/cuda/test_cuda_model $B/tests/cuda/test_cuda_gemm $B/bench/bench_cuda_attention $B/bench/bench_cuda_model $B/bench/bench_cuda_gemm $B/bin/vigt-train $B/bin/vigt-infer $B/bin/vigt-eval $D/bin/ && strip $D/bin/*
+     $B/tests/cuda/test_cuda_model $B/tests/cuda/test_cuda_gemm $B/tests/cuda/test_cuda_autocast $B/bench/bench_cuda_attention $B/bench/bench_cuda_model $B/bench/bench_cuda_gemm $B/bin/vigt-train $B/bin/vigt-infer $B/bin/vigt-eval $D/bin/ && strip $D/bin/*
   for l in $(ldd $D/bin/* | awk '/=>/ {print $3}' | sort -u | grep -v -e libcublas -e libcuda.so); do cp -L "$l" $D/lib/; done
   cp -L /lib64/ld-linux-x86-64.so.2 $D/lib/
   # compute-sanitizer starts the target itself, with the device's own loader and glibc (newer than
@@ -38,7 +38,7 @@ cub=$(find / -name libcublas.so.13 -not -path '/proc/*' 2>/dev/null | head -1)
 LP=$PWD/lib:$(dirname "${cub:-/nonexistent/x}"):${LD_LIBRARY_PATH:-}:/usr/local/nvidia/lib64:/usr/lib/x86_64-linux-gnu
 run=(./lib/ld-linux-x86-64.so.2 --library-path "$LP")  # an array: timeout cannot run a shell function
 nvidia-smi -L
-S=${STAGES:-tests model bench gbench mbench mprof torch san}
+S=${STAGES:-tests model bench gbench mbench mprof torch san}  # also: gtest (test_cuda_gemm alone), autocast
 summ() { grep -E "^\[doctest\] (test cases|assertions)" "$1"; grep -E "ERROR|FAILED" "$1" | cut -c1-300 | awk '!seen[substr($0,1,100)]++' | head -"${2:-30}"; }
 if [[ " $S " == *" tests "* ]]; then
   timeout "${T1:-150}" "${run[@]}" bin/test_cuda_attention > "$OUT/attn.log" 2>&1; echo "test_cuda_attention rc=$?"; summ "$OUT/attn.log" 40
@@ -47,6 +47,13 @@ if [[ " $S " == *" tests "* ]]; then
   timeout "${T3:-120}" "${run[@]}" bin/test_cuda > "$OUT/cuda.log" 2>&1; echo "test_cuda rc=$?"; summ "$OUT/cuda.log" 10
   timeout "${T15:-150}" "${run[@]}" bin/test_cuda_gemm > "$OUT/gemm.log" 2>&1; echo "test_cuda_gemm rc=$?"; summ "$OUT/gemm.log" 10
   timeout "${T4:-240}" "${run[@]}" bin/test_cuda_ops > "$OUT/ops_large.log" 2>&1; echo "test_cuda_ops (large) rc=$?"; summ "$OUT/ops_large.log"
+  timeout "${T16:-60}" "${run[@]}" bin/test_cuda_autocast > "$OUT/autocast.log" 2>&1; echo "test_cuda_autocast rc=$?"; summ "$OUT/autocast.log" 10
+fi
+if [[ " $S " == *" autocast "* ]]; then  # BF16 autocast: each op against its definition, then the model's step
+  timeout "${T16:-60}" "${run[@]}" bin/test_cuda_autocast > "$OUT/autocast.log" 2>&1; echo "test_cuda_autocast rc=$?"; summ "$OUT/autocast.log" 10
+  grep -A1 "MESSAGE" "$OUT/autocast.log" | grep -v -e "^--" -e MESSAGE | head -12
+  VIGT_CONFIGS_DIR=$ROOT/configs timeout "${T9:-150}" "${run[@]}" bin/test_cuda_model -tc='*autocast*' > "$OUT/model_autocast.log" 2>&1
+  echo "test_cuda_model autocast rc=$?"; summ "$OUT/model_autocast.log" 20; grep -A1 "MESSAGE" "$OUT/model_autocast.log" | grep -v -e "^--" -e MESSAGE | head -6
 fi
 if [[ " $S " == *" gtest "* ]]; then  # the CUDA GEMM's own test alone (the tests stage runs it too)
   timeout "${T15:-150}" "${run[@]}" bin/test_cuda_gemm > "$OUT/gemm.log" 2>&1; echo "test_cuda_gemm rc=$?"; summ "$OUT/gemm.log" 10
@@ -118,7 +125,7 @@ if [[ " $S " == *" san "* ]]; then
   export LD_LIBRARY_PATH=$PWD/lib-extra:$(dirname "${cub:-/nonexistent/x}"):${LD_LIBRARY_PATH:-}
   timeout "${T7:-200}" "$CS" --tool memcheck --error-exitcode 9 bin/test_cuda_attention > "$OUT/san_attn.log" 2>&1; echo "memcheck test_cuda_attention rc=$?"
   grep -E "ERROR SUMMARY|^\[doctest\] test cases" "$OUT/san_attn.log"
-  for t in test_cuda_model test_cuda test_cuda_gemm; do
+  for t in test_cuda_model test_cuda test_cuda_gemm test_cuda_autocast; do
     VIGT_CONFIGS_DIR=$ROOT/configs timeout "${T12:-150}" "$CS" --tool memcheck --error-exitcode 9 bin/$t > "$OUT/san_$t.log" 2>&1; echo "memcheck $t rc=$?"
     grep -E "ERROR SUMMARY|^\[doctest\] test cases" "$OUT/san_$t.log"
   done

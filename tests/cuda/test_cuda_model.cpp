@@ -5,6 +5,7 @@
 // everything on the right device and that nothing silently falls back to the host.
 #include <doctest/doctest.h>
 
+#include <algorithm>
 #include <cmath>
 #include <cstdlib>
 #include <map>
@@ -129,6 +130,57 @@ TEST_CASE("cuda/model: five AdamW steps on the GPU follow the CPU's loss curve")
   CHECK(last < first);  // the same batch five times: the loss must fall
   const cuda::DeviceAllocatorStats st = cuda::allocator_stats();
   MESSAGE("device memory: current " << st.current_bytes / (1 << 20) << " MiB, peak " << st.peak_bytes / (1 << 20) << " MiB");
+}
+
+// BF16 autocast at the model level: the step is exact f32 apart from BF16 operands in the products
+// (tests/cuda/test_cuda_autocast.cpp checks each op against that definition). Tolerances: one BF16
+// rounding is 2^-9 relative at most, ~1.1e-3 rms (uniform error / sqrt(3)), and a product of two
+// rounded operands ~1.6e-3; the tiny model's forward chains ~30 such products, the backward ~60,
+// whose errors add like a random walk: ~1.6e-3 * sqrt(30) ~ 9e-3 on the logits and ~1.2e-2 on a
+// typical gradient. The loss is a mean of BCE terms near log 2 at init, moved by the logits' error
+// times (sigmoid - label) < 1: 1e-2 relative. Per gradient tensor, 0.1 relative L2 covers the
+// cancellation that already costs the f32 comparison digits (layer-scale gammas, kGradTol above);
+// the median over the tensors must stay near the typical 1.2e-2 (3e-2).
+TEST_CASE("cuda/model: a tiny step under BF16 autocast stays within BF16 rounding of exact f32, and repeats bitwise") {
+  if (!test::have_gpu()) return;
+  const model::ViGTConfig cfg = model::ViGTConfig::from_file(configs_dir() + "/tiny.json");
+  const apps::Batch batch = to_device(synthetic_batch(cfg, 2), Device::cuda);
+  model::ViGT exact(cfg, 13), mixed(cfg, 13), again(cfg, 13);
+  for (model::ViGT* m : {&exact, &mixed, &again}) m->to(Device::cuda);
+  Tensor le = apps::forward_loss(exact, batch);
+  Tensor lm, la;
+  {
+    AutocastBf16 autocast;
+    lm = apps::forward_loss(mixed, batch);
+    la = apps::forward_loss(again, batch);
+  }
+  backward(le);
+  backward(lm);  // outside the guard: the saved BF16 copies decide
+  backward(la);
+  const double e = le.item(), m = lm.item();
+  MESSAGE("tiny: loss exact f32 " << e << ", BF16 autocast " << m);
+  CHECK(std::abs(m - e) <= 1e-2 * std::abs(e));
+  CHECK(m != e);  // the products did run on rounded operands
+  CHECK(la.item() == m);
+  const auto pe = exact.named_parameters(true), pm = mixed.named_parameters(true), pa = again.named_parameters(true);
+  std::vector<double> errs;
+  std::string worst_name;
+  double worst = 0;
+  for (size_t i = 0; i < pe.size(); ++i) {
+    CAPTURE(pe[i].first);
+    REQUIRE(pe[i].second.grad().defined() == pm[i].second.grad().defined());
+    if (!pe[i].second.grad().defined()) continue;
+    REQUIRE(pm[i].second.grad().dtype() == DType::f32);
+    const double err = rel_l2(pm[i].second.grad(), pe[i].second.grad());
+    CHECK(err <= 0.1);
+    CHECK(to_vector(pa[i].second.grad()) == to_vector(pm[i].second.grad()));
+    errs.push_back(err);
+    if (err > worst) worst = err, worst_name = pe[i].first;
+  }
+  REQUIRE(!errs.empty());
+  std::nth_element(errs.begin(), errs.begin() + errs.size() / 2, errs.end());
+  MESSAGE("tiny: gradient rel. L2 BF16 vs f32: median " << errs[errs.size() / 2] << ", worst " << worst << " (" << worst_name << ")");
+  CHECK(errs[errs.size() / 2] <= 3e-2);
 }
 
 TEST_CASE("cuda/model: a model on the GPU refuses a host query tensor with a clear error") {

@@ -64,6 +64,9 @@ TEST_CASE("cuda/large reductions, rows and grid-stride loops agree with the CPU"
       make("sum rows [300, 2000]", {InputSpec{{300, 2000}}}, [](In in) { return sum(in[0], {1}); }, 1e-7, 1e-7),
       make("sum cols [5000, 300]", {InputSpec{{5000, 300}}}, [](In in) { return sum(in[0], {0}); }, 1e-7, 1e-7),
       make("sum cols wide [64, 8192]", {InputSpec{{64, 8192}}}, [](In in) { return sum(in[0], {0}); }, 1e-7, 1e-7),
+      // Long sums into few outputs: the column-strip kernel (kernels/cuda/reduce.cu), a ragged last chunk.
+      make("sum cols long [150001, 32] (bias gradient)", {InputSpec{{150001, 32}}}, [](In in) { return sum(in[0], {0}); }, 1e-7, 1e-7),
+      make("sum outer [9000, 3, 5] over dim 0", {InputSpec{{9000, 3, 5}}}, [](In in) { return sum(in[0], {0}); }, 1e-7, 1e-7),
       make("mean all [3, 70000]", {InputSpec{{3, 70000}}}, [](In in) { return mean(in[0]); }, 1e-7, 1e-7),
       make("max mid [40, 3000, 5]", {InputSpec{{40, 3000, 5}}}, [](In in) { return max(in[0], {1}); }, 0, 0),
       make("var [400, 700]", {InputSpec{{400, 700}}}, [](In in) { return var(in[0], {1}, 1, false); }, 2e-6, 1e-7),
@@ -140,4 +143,6 @@ TEST_CASE("cuda/backward kernels are deterministic, and grid_sample's input grad
   const auto l1 = ln(), l2 = ln();
   CHECK(l1.first == l2.first);
   CHECK(l1.second == l2.second);
+  const Tensor cols = to_device(uniform({150001, 40}, -1, 1, DType::f32, gen), Device::cuda);
+  CHECK(to_vector(sum(cols, {0})) == to_vector(sum(cols, {0})));  // the column strips' fixed chunks
 }

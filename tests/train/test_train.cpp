@@ -178,6 +178,11 @@ TEST_CASE("train/clear errors for bad arguments") {
     CHECK(rc != 0);
     CHECK(out.find("--tf32 needs --device cuda") != std::string::npos);
   }
+  {
+    const auto [rc, out] = run_capture(base_args(d, 1, 1) + " --bf16", log);
+    CHECK(rc != 0);
+    CHECK(out.find("--bf16 needs --device cuda") != std::string::npos);
+  }
   CHECK(run(base_args(d, 1, 1) + " --device tpu") != 0);
   {
     // Where there is no GPU (CI) or no CUDA in the build, --device cuda says so; on a GPU it trains.

@@ -16,6 +16,7 @@
 #include <nlohmann/json.hpp>
 #include <sstream>
 
+#include "autograd/autocast.h"
 #include "autograd/grad_mode.h"
 #include "kernels/cuda/runtime.h"
 #include "vigt/apps/evaluation.h"
@@ -45,6 +46,8 @@ int main(int argc, char** argv) {
       ->check(CLI::IsMember({"cpu", "cuda"}));
   bool tf32 = false;
   app.add_flag("--tf32", tf32, "with --device cuda: f32 matmuls, convolutions and attention on the TF32 tensor cores (~1e-3 relative)");
+  bool bf16 = false;
+  app.add_flag("--bf16", bf16, "with --device cuda: BF16 autocast - linear layers and convolutions on BF16 copies of their operands, f32 accumulation, f32 weights and activations (~1e-2 relative)");
   app.add_flag("--plain", plain, "decode through ViGT::decode instead of the folded fast path");
   app.add_flag("--no-voxels", no_voxels, "skip the voxel metrics");
   app.add_flag("--per-frame", per_frame, "include per-frame rows in the JSON");
@@ -57,6 +60,8 @@ int main(int argc, char** argv) {
     if (device == Device::cuda) cuda::init();  // throws, saying why, without a GPU or without CUDA in this build
     if (tf32 && device != Device::cuda) throw std::invalid_argument("--tf32 needs --device cuda");
     if (tf32) cuda::set_allow_tf32(true);
+    if (bf16 && device != Device::cuda) throw std::invalid_argument("--bf16 needs --device cuda");
+    autograd::set_autocast_bf16(bf16);  // this thread runs every forward (autograd/autocast.h)
     model->to(device);
     NoGradGuard no_grad;
     apps::EvalSource source(data_spec);

@@ -14,6 +14,7 @@
 #include <fstream>
 #include <sstream>
 
+#include "autograd/autocast.h"
 #include "autograd/ops/ops.h"
 #include "data/frame.h"
 #include "data/preprocess.h"
@@ -66,6 +67,8 @@ int main(int argc, char** argv) {
       ->check(CLI::IsMember({"cpu", "cuda"}));
   bool tf32 = false;
   app.add_flag("--tf32", tf32, "with --device cuda: f32 matmuls, convolutions and attention on the TF32 tensor cores (~1e-3 relative)");
+  bool bf16 = false;
+  app.add_flag("--bf16", bf16, "with --device cuda: BF16 autocast - linear layers and convolutions on BF16 copies of their operands, f32 accumulation, f32 weights and activations (~1e-2 relative)");
   app.add_option("--chunk", chunk, "query points decoded at once");
   CLI11_PARSE(app, argc, argv);
   try {
@@ -86,6 +89,8 @@ int main(int argc, char** argv) {
     if (device == Device::cuda) cuda::init();  // throws, saying why, without a GPU or without CUDA in this build
     if (tf32 && device != Device::cuda) throw std::invalid_argument("--tf32 needs --device cuda");
     if (tf32) cuda::set_allow_tf32(true);
+    if (bf16 && device != Device::cuda) throw std::invalid_argument("--bf16 needs --device cuda");
+    autograd::set_autocast_bf16(bf16);  // this thread runs every forward (autograd/autocast.h)
     m.to(device);
     NoGradGuard no_grad;
     data::Frame frame = data::load_frame(frame_dir);

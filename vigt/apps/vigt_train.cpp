@@ -33,6 +33,7 @@
 #include <thread>
 #include <unordered_map>
 
+#include "autograd/autocast.h"
 #include "autograd/engine.h"
 #include "autograd/ops/ops.h"
 #include "kernels/cuda/runtime.h"
@@ -292,6 +293,8 @@ int main(int argc, char** argv) {
       ->check(CLI::IsMember({"cpu", "cuda"}));
   bool tf32 = false;
   app.add_flag("--tf32", tf32, "with --device cuda: f32 matmuls, convolutions and attention on the TF32 tensor cores (~1e-3 relative)");
+  bool bf16 = false;
+  app.add_flag("--bf16", bf16, "with --device cuda: BF16 autocast - linear layers and convolutions on BF16 copies of their operands, f32 accumulation, f32 weights and activations (~1e-2 relative)");
   app.add_flag("--quiet", quiet, "no progress bar");
   app.add_option("--stop-after", stop_after, "stop as if interrupted once this step is reached (checkpoint, exit 130)");
   app.add_option("--loader-workers", loader_workers, "batches prepared in parallel ahead of the step (default: 1 on the CPU, 4 with --device cuda)");
@@ -315,6 +318,8 @@ int main(int argc, char** argv) {
     if (device == Device::cuda) cuda::init();  // throws, saying why, where there is no GPU or no CUDA in this build
     if (tf32 && device != Device::cuda) throw std::invalid_argument("--tf32 needs --device cuda");
     if (tf32) cuda::set_allow_tf32(true);
+    if (bf16 && device != Device::cuda) throw std::invalid_argument("--bf16 needs --device cuda");
+    autograd::set_autocast_bf16(bf16);  // this thread runs every forward (autograd/autocast.h)
     const bool lead = rank == 0;  // the rank that writes the run folder and prints
     if (threads > 0) omp_set_num_threads(int(threads));
     std::string model_json, train_json;

@@ -84,7 +84,7 @@ void bce_with_logits_backward(const Tensor&, const Tensor&, const Tensor&, doubl
 void adamw_update_multi(const AdamWStep&, const std::vector<AdamWTensors>&) { no_cuda("adamw"); }
 void adamw_update(const AdamWStep&, const Tensor&, const Tensor&, const Tensor&, const Tensor&) { no_cuda("adamw"); }
 
-void bmm(const Tensor&, const Tensor&, const Tensor&, double) { no_cuda("matmul"); }
+void bmm(const Tensor&, const Tensor&, const Tensor&, double, const Tensor&) { no_cuda("matmul"); }
 
 void resize_forward(ResizeMode, const Tensor&, const ResizeAxis&, const ResizeAxis&, const Tensor&) { no_cuda("resize"); }
 void resize_backward(ResizeMode, const Tensor&, const ResizeAxis&, const ResizeAxis&, const Tensor&) { no_cuda("resize_backward"); }
