@@ -30,37 +30,69 @@ __device__ __forceinline__ To convert_to(From v) { return To(v); }
 template <>
 __device__ __forceinline__ __nv_bfloat16 convert_to<__nv_bfloat16, float>(float v) { return __float2bfloat16_rn(v); }
 
+// Both kernels run on a 2-D grid: y walks the planes (im2col: the rows (n, c, ky, kx) of col;
+// col2im: the planes (n, c) of img), whose decomposition is then done once per block; x walks the
+// positions inside a plane in 32-bit arithmetic (a plane has far fewer than 2^31 elements). A flat
+// 64-bit index needed ~8 int64 divisions per element, and an int64 division is a ~40-instruction
+// software routine on the GPU: for the paper's 3x3 convolutions at 512 x 512 (600M column entries)
+// that alone is ~10 ms of issue time.
+
 // img [count, C, H, W] of Ti (strides is0..is3), col [count, C*kh*kw, Ho*Wo] of To, contiguous.
 template <typename Ti, typename To>
 __global__ void im2col_kernel(ColGeometry g, int64_t count, const Ti* img, int64_t is0, int64_t is1, int64_t is2, int64_t is3, To* col) {
-  const int64_t p = g.ho * g.wo, k = g.c * g.kh * g.kw, total = count * k * p;
-  for (int64_t i = int64_t(blockIdx.x) * blockDim.x + threadIdx.x; i < total; i += int64_t(gridDim.x) * blockDim.x) {
-    const int64_t pos = i % p, row = (i / p) % k, n = i / (p * k);
-    const int64_t kx = row % g.kw, ky = (row / g.kw) % g.kh, c = row / (g.kw * g.kh);
-    const int64_t oy = pos / g.wo, ox = pos % g.wo;
-    const int64_t y = oy * g.sh - g.ph + ky, x = ox * g.sw - g.pw + kx;
-    col[i] = (y >= 0 && y < g.h && x >= 0 && x < g.w) ? convert_to<To>(img[n * is0 + c * is1 + y * is2 + x * is3]) : convert_to<To>(Ti(0.0f));
+  const int64_t k = g.c * g.kh * g.kw, rows = count * k;
+  const int32_t wo = int32_t(g.wo), p = int32_t(g.ho * g.wo), h = int32_t(g.h), w = int32_t(g.w);
+  for (int64_t r = blockIdx.y; r < rows; r += gridDim.y) {
+    const int64_t n = r / k, row = r % k;
+    const int32_t kx = int32_t(row % g.kw), ky = int32_t((row / g.kw) % g.kh);
+    const int64_t c = row / (g.kw * g.kh);
+    const Ti* plane = img + n * is0 + c * is1;
+    To* out = col + r * p;
+    for (int32_t pos = blockIdx.x * blockDim.x + threadIdx.x; pos < p; pos += gridDim.x * blockDim.x) {
+      const int32_t oy = pos / wo, ox = pos - oy * wo;
+      const int32_t y = oy * int32_t(g.sh) - int32_t(g.ph) + ky, x = ox * int32_t(g.sw) - int32_t(g.pw) + kx;
+      out[pos] = (y >= 0 && y < h && x >= 0 && x < w) ? convert_to<To>(plane[int64_t(y) * is2 + int64_t(x) * is3]) : convert_to<To>(Ti(0.0f));
+    }
   }
 }
 
 // img [count, C, H, W] contiguous (written) from col [count, C*kh*kw, Ho*Wo] contiguous.
 template <typename T>
 __global__ void col2im_kernel(ColGeometry g, int64_t count, const T* col, T* img) {
-  const int64_t p = g.ho * g.wo, k = g.c * g.kh * g.kw, plane = g.h * g.w, total = count * g.c * plane;
-  for (int64_t i = int64_t(blockIdx.x) * blockDim.x + threadIdx.x; i < total; i += int64_t(gridDim.x) * blockDim.x) {
-    const int64_t x = i % g.w, y = (i / g.w) % g.h, c = (i / plane) % g.c, n = i / (plane * g.c);
-    T acc = T(0);
-    for (int64_t ky = 0; ky < g.kh; ++ky) {
-      const int64_t ty = y + g.ph - ky;
-      if (ty < 0 || ty % g.sh != 0 || ty / g.sh >= g.ho) continue;
-      for (int64_t kx = 0; kx < g.kw; ++kx) {
-        const int64_t tx = x + g.pw - kx;
-        if (tx < 0 || tx % g.sw != 0 || tx / g.sw >= g.wo) continue;
-        acc += col[(n * k + (c * g.kh + ky) * g.kw + kx) * p + (ty / g.sh) * g.wo + tx / g.sw];
+  const int64_t k = g.c * g.kh * g.kw, planes = count * g.c;
+  const int32_t p = int32_t(g.ho * g.wo), w = int32_t(g.w), plane = int32_t(g.h * g.w), ho = int32_t(g.ho), wo = int32_t(g.wo);
+  const int32_t kh = int32_t(g.kh), kw = int32_t(g.kw), sh = int32_t(g.sh), sw = int32_t(g.sw), ph = int32_t(g.ph), pw = int32_t(g.pw);
+  for (int64_t q = blockIdx.y; q < planes; q += gridDim.y) {
+    const int64_t n = q / g.c, c = q % g.c;
+    const T* taps = col + (n * k + c * kh * kw) * p;  // the kh * kw rows of channel c
+    T* out = img + q * plane;
+    for (int32_t i = blockIdx.x * blockDim.x + threadIdx.x; i < plane; i += gridDim.x * blockDim.x) {
+      const int32_t y = i / w, x = i - y * w;
+      T acc = T(0);
+      for (int32_t ky = 0; ky < kh; ++ky) {
+        const int32_t ty = y + ph - ky;
+        if (ty < 0 || ty % sh != 0 || ty / sh >= ho) continue;
+        for (int32_t kx = 0; kx < kw; ++kx) {
+          const int32_t tx = x + pw - kx;
+          if (tx < 0 || tx % sw != 0 || tx / sw >= wo) continue;
+          acc += taps[int64_t(ky * kw + kx) * p + (ty / sh) * wo + tx / sw];
+        }
       }
+      out[i] = acc;
     }
-    img[i] = acc;
   }
+}
+
+// The 2-D grid of both kernels: x covers a plane of `plane` elements, y the planes (grid-stride
+// loops take what the limits leave).
+dim3 plane_grid(int64_t plane, int64_t planes) {
+  const int64_t bx = (plane + detail::kThreads - 1) / detail::kThreads;
+  return dim3(unsigned(std::max<int64_t>(1, std::min<int64_t>(bx, 4096))), unsigned(std::max<int64_t>(1, std::min<int64_t>(planes, 65535))));
+}
+
+void check_plane(int64_t plane) {
+  if (plane >= (int64_t(1) << 30))
+    throw std::invalid_argument("kernels/cuda/conv.cu: a plane of " + std::to_string(plane) + " elements is beyond the kernels' 32-bit positions");
 }
 
 ColGeometry col_geometry(int64_t c, int64_t h, int64_t w, int64_t ho, int64_t wo, const Conv2dGeometry& g) {
@@ -75,8 +107,10 @@ int64_t group_size(int64_t n, int64_t col_elems_per_image, size_t elem) {
 
 template <typename Ti, typename To>
 void im2col_typed(const ColGeometry& g, const Tensor& img, const Tensor& col) {
-  im2col_kernel<Ti, To><<<detail::grid_for(col.numel()), detail::kThreads>>>(g, img.size(0), static_cast<const Ti*>(img.raw_data()), img.stride(0),
-                                                                             img.stride(1), img.stride(2), img.stride(3), static_cast<To*>(col.raw_data()));
+  check_plane(std::max(g.ho * g.wo, g.h * g.w));
+  const dim3 grid = plane_grid(g.ho * g.wo, img.size(0) * g.c * g.kh * g.kw);
+  im2col_kernel<Ti, To><<<grid, detail::kThreads>>>(g, img.size(0), static_cast<const Ti*>(img.raw_data()), img.stride(0), img.stride(1), img.stride(2),
+                                                    img.stride(3), static_cast<To*>(col.raw_data()));
   detail::check_launch("im2col");
 }
 
@@ -89,8 +123,9 @@ void im2col(const ColGeometry& g, const Tensor& img, const Tensor& col) {
 }
 
 void col2im(const ColGeometry& g, const Tensor& col, const Tensor& img) {
+  check_plane(std::max(g.ho * g.wo, g.h * g.w));
   VIGT_CUDA_DISPATCH_FLOATING(img.dtype(), "col2im", [&] {
-    col2im_kernel<scalar_t><<<detail::grid_for(img.numel()), detail::kThreads>>>(g, img.size(0), col.data<scalar_t>(), img.data<scalar_t>());
+    col2im_kernel<scalar_t><<<plane_grid(g.h * g.w, img.size(0) * g.c), detail::kThreads>>>(g, img.size(0), col.data<scalar_t>(), img.data<scalar_t>());
     detail::check_launch("col2im");
   });
 }
