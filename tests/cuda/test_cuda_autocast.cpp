@@ -15,6 +15,7 @@
 
 #include "autograd/ops/ops.h"
 #include "cuda/have_gpu.h"
+#include "cuda/rel_l2.h"
 #include "tensor/random.h"
 #include "tensor/view.h"
 
@@ -22,16 +23,7 @@ using namespace vigt;
 
 namespace {
 
-double rel_l2(const Tensor& got, const Tensor& want) {
-  const std::vector<double> a = to_vector(got), b = to_vector(want);
-  REQUIRE(a.size() == b.size());
-  double num = 0, den = 0;
-  for (size_t i = 0; i < a.size(); ++i) {
-    num += (a[i] - b[i]) * (a[i] - b[i]);
-    den += b[i] * b[i];
-  }
-  return std::sqrt(num / std::max(den, 1e-300));
-}
+using test::rel_l2;
 
 Tensor to_f64(const Tensor& t) { return cast(to_device(t, Device::cpu), DType::f64); }
 Tensor bf16_rounded_f64(const Tensor& t) { return cast(cast(to_device(t, Device::cpu), DType::bf16), DType::f64); }

@@ -16,6 +16,7 @@
 #include "kernels/cuda/runtime.h"
 #include "nn/optim.h"
 #include "cuda/have_gpu.h"
+#include "cuda/rel_l2.h"
 #include "vigt/apps/dataset.h"
 #include "vigt/apps/training.h"
 
@@ -39,16 +40,7 @@ apps::Batch synthetic_batch(const model::ViGTConfig& cfg, int64_t samples) {
   return apps::collate(std::move(s));
 }
 
-double rel_l2(const Tensor& got, const Tensor& want) {
-  const std::vector<double> a = to_vector(got), b = to_vector(want);
-  REQUIRE(a.size() == b.size());
-  double num = 0, den = 0;
-  for (size_t i = 0; i < a.size(); ++i) {
-    num += (a[i] - b[i]) * (a[i] - b[i]);
-    den += b[i] * b[i];
-  }
-  return std::sqrt(num / std::max(den, 1e-300));
-}
+using test::rel_l2;
 
 // Tolerances. Both runs are float32 and differ only in summation order (GEMM k-blocking, the
 // fused attention's online softmax, reduction trees), which leaves each op's result within a few
