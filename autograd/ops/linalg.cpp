@@ -100,11 +100,12 @@ void bmm_into(const Tensor& a, const Tensor& b, const Tensor& c, double beta) {
 
 // y2 [M, out] (contiguous) = x2 [M, in] @ wt [in, out] + b, with the bias added in the GEMM's epilogue
 // (sgemm_bias, or the CUDA GEMM's bias epilogue: no pass that first copies b into every row of y).
-// False when the operands' layout does not allow it on the CPU; the caller then copies the bias and
-// accumulates with beta = 1 (bitwise the same).
+// False when the operands' layout (CPU) or dtype (f64 on CUDA) does not allow it; the caller then
+// copies the bias and accumulates with beta = 1 (bitwise the same).
 bool linear_bias_fused(const Tensor& x2, const Tensor& wt, const Tensor& b, const Tensor& y2) {
   if (x2.device() == Device::cuda) {
-    cuda::bmm(x2, wt, y2, 0.0, b);  // the bias in the GEMM's epilogue (or its own pass for f64)
+    if (x2.dtype() == DType::f64) return false;  // the f64 kernel has no epilogue
+    cuda::bmm(x2, wt, y2, 0.0, b);
     return true;
   }
   if (x2.dtype() != DType::f32 && x2.dtype() != DType::f64) return false;

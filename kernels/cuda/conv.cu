@@ -31,11 +31,11 @@ template <>
 __device__ __forceinline__ __nv_bfloat16 convert_to<__nv_bfloat16, float>(float v) { return __float2bfloat16_rn(v); }
 
 // Both kernels run on a 2-D grid: y walks the planes (im2col: the rows (n, c, ky, kx) of col;
-// col2im: the planes (n, c) of img), whose decomposition is then done once per block; x walks the
-// positions inside a plane in 32-bit arithmetic (a plane has far fewer than 2^31 elements). A flat
-// 64-bit index needed ~8 int64 divisions per element, and an int64 division is a ~40-instruction
-// software routine on the GPU: for the paper's 3x3 convolutions at 512 x 512 (600M column entries)
-// that alone is ~10 ms of issue time.
+// col2im: the planes (n, c) of img), x the positions inside a plane in 32-bit arithmetic (a plane has
+// far fewer than 2^31 elements). A flat 64-bit index needed ~8 int64 divisions per element (an int64
+// division is a ~40-instruction software routine on the GPU). Each thread still decomposes its
+// plane index in int64 and takes one position per plane, so that cost only halved: ncu measured
+// im2col at 0.2 TB/s (bench/NOTES.md, "BF16 autocast"); several positions a thread is the next step.
 
 // img [count, C, H, W] of Ti (strides is0..is3), col [count, C*kh*kw, Ho*Wo] of To, contiguous.
 template <typename Ti, typename To>

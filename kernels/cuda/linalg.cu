@@ -4,7 +4,6 @@
 #include "kernels/cuda/gemm.h"
 #include "kernels/cuda/launch.cuh"
 #include "kernels/cuda/linalg.h"
-#include "tensor/view.h"
 
 namespace vigt::cuda {
 
@@ -148,17 +147,13 @@ void bmm(const Tensor& a, const Tensor& b, const Tensor& c, double beta, const T
   if (!c_ok) throw std::invalid_argument(std::string("kernels/cuda/linalg.cu: matmul: a ") + dtype_name(a.dtype()) + " product cannot write a " + dtype_name(c.dtype()) + " result");
   Tensor bias;
   if (bias_in.defined()) {
+    if (a.dtype() == DType::f64) throw std::invalid_argument("kernels/cuda/linalg.cu: the f64 matmul has no bias epilogue");
     if (bias_in.dim() != 1 || bias_in.size(0) != c.shape().back() || bias_in.dtype() != c.dtype())
       throw std::invalid_argument("kernels/cuda/linalg.cu: matmul bias " + shape_str(bias_in.shape()) + " " + dtype_name(bias_in.dtype()) + " for a " +
                                   shape_str(c.shape()) + " " + dtype_name(c.dtype()) + " result");
     bias = bias_in.is_contiguous() ? bias_in : contiguous_copy(bias_in);
   }
   if (a.dtype() == DType::f32 || a.dtype() == DType::bf16) return gemm_f32_bf16(a, b, c, beta, batch, bias);
-  if (bias.defined()) {  // the f64 kernel has no epilogue: the bias pass first, then accumulate
-    if (beta != 0.0) throw std::invalid_argument("kernels/cuda/linalg.cu: an f64 matmul takes a bias only with beta = 0");
-    copy_into(c, view::expand(bias, c.shape()));
-    return strided_gemm<double>(a, b, c, 1.0, batch);
-  }
   if (a.dtype() == DType::f64) return strided_gemm<double>(a, b, c, beta, batch);
   throw std::invalid_argument(std::string("kernels/cuda/linalg.cu: matmul: expected f32, bf16 or f64, got ") + dtype_name(a.dtype()));
 }

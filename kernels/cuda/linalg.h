@@ -11,8 +11,9 @@ namespace vigt::cuda {
 // mode (f32 FMAs, no TF32: results within ~k eps of f64, as the CPU's) unless cuda::allow_tf32();
 // bf16 a and b (f32 accumulation) write a bf16 or an f32 c (the latter is BF16 autocast's product,
 // autograd/autocast.h); f64 on a shared-memory tiled kernel here that reads any strides directly.
-// bias (optional): n values of c's dtype (any stride), added to every row in the GEMM's epilogue
-// before beta * c: bitwise the same as c = bias broadcast, then beta = 1, without that pass over c.
+// bias (optional, f32 and bf16 products): n values of c's dtype (any stride), added to every row in
+// the GEMM's epilogue before beta * c: bitwise the same as c = bias broadcast, then beta = 1, without
+// that pass over c.
 void bmm(const Tensor& a, const Tensor& b, const Tensor& c, double beta, const Tensor& bias = Tensor());
 
 }  // namespace vigt::cuda

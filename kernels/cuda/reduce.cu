@@ -9,8 +9,9 @@
 //  - column strips, for sums of >= 256 elements over outer dims into fewer than 64K outputs (a
 //    Linear's bias gradient: the column sums of g [150K points, 32]): one thread per output would
 //    leave the GPU idle (32 threads walking 150K rows), one block per output reads a 4-byte column
-//    out of every 32-byte sector. Instead blocks of 32 outputs x 8 row lanes sum fixed chunks of kChunkRows reduced
-//    elements into a double partial per (chunk, output), and a second pass adds the chunks in order.
+//    out of every 32-byte sector. Instead blocks of 32 outputs x 8 row lanes sum fixed chunks of
+//    kChunkRows reduced elements into a double partial per (chunk, output), and a second pass adds
+//    the chunks in order.
 #include <cfloat>
 
 #include "kernels/cuda/launch.cuh"

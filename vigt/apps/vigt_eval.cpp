@@ -16,10 +16,10 @@
 #include <nlohmann/json.hpp>
 #include <sstream>
 
-#include "autograd/autocast.h"
 #include "autograd/grad_mode.h"
 #include "kernels/cuda/runtime.h"
 #include "vigt/apps/evaluation.h"
+#include "vigt/apps/precision.h"
 #include "vigt/eval/model_field.h"
 
 using namespace vigt;
@@ -44,10 +44,8 @@ int main(int argc, char** argv) {
   app.add_option("--threads", threads, "OpenMP threads");
   app.add_option("--device", device_arg, "where the network runs: cpu or cuda (rendering and metrics stay on the CPU)")
       ->check(CLI::IsMember({"cpu", "cuda"}));
-  bool tf32 = false;
-  app.add_flag("--tf32", tf32, "with --device cuda: f32 matmuls, convolutions and attention on the TF32 tensor cores (~1e-3 relative)");
-  bool bf16 = false;
-  app.add_flag("--bf16", bf16, "with --device cuda: BF16 autocast - linear layers and convolutions on BF16 copies of their operands, f32 accumulation, f32 weights and activations (~1e-2 relative)");
+  apps::PrecisionFlags precision;
+  apps::add_precision_flags(app, precision);
   app.add_flag("--plain", plain, "decode through ViGT::decode instead of the folded fast path");
   app.add_flag("--no-voxels", no_voxels, "skip the voxel metrics");
   app.add_flag("--per-frame", per_frame, "include per-frame rows in the JSON");
@@ -58,10 +56,7 @@ int main(int argc, char** argv) {
     auto model = apps::load_model(weights, config_path);
     const Device device = device_arg == "cuda" ? Device::cuda : Device::cpu;
     if (device == Device::cuda) cuda::init();  // throws, saying why, without a GPU or without CUDA in this build
-    if (tf32 && device != Device::cuda) throw std::invalid_argument("--tf32 needs --device cuda");
-    if (tf32) cuda::set_allow_tf32(true);
-    if (bf16 && device != Device::cuda) throw std::invalid_argument("--bf16 needs --device cuda");
-    autograd::set_autocast_bf16(bf16);  // this thread runs every forward (autograd/autocast.h)
+    apps::apply_precision_flags(precision, device);
     model->to(device);
     NoGradGuard no_grad;
     apps::EvalSource source(data_spec);

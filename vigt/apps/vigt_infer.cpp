@@ -14,13 +14,13 @@
 #include <fstream>
 #include <sstream>
 
-#include "autograd/autocast.h"
 #include "autograd/ops/ops.h"
 #include "data/frame.h"
 #include "data/preprocess.h"
 #include "kernels/cuda/runtime.h"
 #include "tensor/safetensors.h"
 #include "vigt/apps/evaluation.h"
+#include "vigt/apps/precision.h"
 #include "vigt/summary.h"
 #include "vigt/vigt_model.h"
 
@@ -65,10 +65,8 @@ int main(int argc, char** argv) {
   app.add_option("--threads", threads, "OpenMP threads");
   app.add_option("--device", device_arg, "where the network runs: cpu or cuda (frame decoding and file output stay on the CPU)")
       ->check(CLI::IsMember({"cpu", "cuda"}));
-  bool tf32 = false;
-  app.add_flag("--tf32", tf32, "with --device cuda: f32 matmuls, convolutions and attention on the TF32 tensor cores (~1e-3 relative)");
-  bool bf16 = false;
-  app.add_flag("--bf16", bf16, "with --device cuda: BF16 autocast - linear layers and convolutions on BF16 copies of their operands, f32 accumulation, f32 weights and activations (~1e-2 relative)");
+  apps::PrecisionFlags precision;
+  apps::add_precision_flags(app, precision);
   app.add_option("--chunk", chunk, "query points decoded at once");
   CLI11_PARSE(app, argc, argv);
   try {
@@ -87,10 +85,7 @@ int main(int argc, char** argv) {
     m.eval();
     const Device device = device_arg == "cuda" ? Device::cuda : Device::cpu;
     if (device == Device::cuda) cuda::init();  // throws, saying why, without a GPU or without CUDA in this build
-    if (tf32 && device != Device::cuda) throw std::invalid_argument("--tf32 needs --device cuda");
-    if (tf32) cuda::set_allow_tf32(true);
-    if (bf16 && device != Device::cuda) throw std::invalid_argument("--bf16 needs --device cuda");
-    autograd::set_autocast_bf16(bf16);  // this thread runs every forward (autograd/autocast.h)
+    apps::apply_precision_flags(precision, device);
     m.to(device);
     NoGradGuard no_grad;
     data::Frame frame = data::load_frame(frame_dir);

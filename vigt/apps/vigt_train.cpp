@@ -33,7 +33,6 @@
 #include <thread>
 #include <unordered_map>
 
-#include "autograd/autocast.h"
 #include "autograd/engine.h"
 #include "autograd/ops/ops.h"
 #include "kernels/cuda/runtime.h"
@@ -43,6 +42,7 @@
 #include "vigt/apps/dataset.h"
 #include "vigt/apps/distributed.h"
 #include "vigt/apps/training.h"
+#include "vigt/apps/precision.h"
 
 namespace fs = std::filesystem;
 using namespace vigt;
@@ -291,10 +291,8 @@ int main(int argc, char** argv) {
   app.add_option("--threads", threads, "OpenMP threads (default: all cores)");
   app.add_option("--device", device_arg, "where the model trains: cpu or cuda (the data pipeline and validation rendering stay on the CPU)")
       ->check(CLI::IsMember({"cpu", "cuda"}));
-  bool tf32 = false;
-  app.add_flag("--tf32", tf32, "with --device cuda: f32 matmuls, convolutions and attention on the TF32 tensor cores (~1e-3 relative)");
-  bool bf16 = false;
-  app.add_flag("--bf16", bf16, "with --device cuda: BF16 autocast - linear layers and convolutions on BF16 copies of their operands, f32 accumulation, f32 weights and activations (~1e-2 relative)");
+  apps::PrecisionFlags precision;
+  apps::add_precision_flags(app, precision);
   app.add_flag("--quiet", quiet, "no progress bar");
   app.add_option("--stop-after", stop_after, "stop as if interrupted once this step is reached (checkpoint, exit 130)");
   app.add_option("--loader-workers", loader_workers, "batches prepared in parallel ahead of the step (default: 1 on the CPU, 4 with --device cuda)");
@@ -316,10 +314,7 @@ int main(int argc, char** argv) {
     if (device == Device::cuda && world > 1)
       throw CollectiveError("--device cuda trains on one GPU; the data-parallel trainer reduces host gradients (run one rank, or --device cpu)");
     if (device == Device::cuda) cuda::init();  // throws, saying why, where there is no GPU or no CUDA in this build
-    if (tf32 && device != Device::cuda) throw std::invalid_argument("--tf32 needs --device cuda");
-    if (tf32) cuda::set_allow_tf32(true);
-    if (bf16 && device != Device::cuda) throw std::invalid_argument("--bf16 needs --device cuda");
-    autograd::set_autocast_bf16(bf16);  // this thread runs every forward (autograd/autocast.h)
+    apps::apply_precision_flags(precision, device);
     const bool lead = rank == 0;  // the rank that writes the run folder and prints
     if (threads > 0) omp_set_num_threads(int(threads));
     std::string model_json, train_json;
@@ -523,8 +518,8 @@ int main(int argc, char** argv) {
           throw CollectiveError("stopping: " + std::to_string(meta.bad_steps) + " non-finite steps (train.max_bad_steps = " +
                                    std::to_string(tcfg.max_bad_steps) + "); lower the learning rate or check the data");
       }
-      const double dt = seconds_since(t0);
-      timing.data += std::chrono::duration<double>(t_loaded - t0).count();
+      const double dt = seconds_since(t0), data_wait = std::chrono::duration<double>(t_loaded - t0).count();
+      timing.data += data_wait;
       timing.compute += std::chrono::duration<double>(t_computed - t_loaded).count();
       timing.comm_wait += comm_wait;
       timing.optimizer += seconds_since(t_reduced);
@@ -536,7 +531,7 @@ int main(int argc, char** argv) {
       // data_s: how long the step waited for its batch (the loader prepares batches ahead; a data_s near
       // time_s means the input pipeline, not the model, sets the pace).
       nlohmann::json m = {{"step", step}, {"loss", loss_value}, {"lr", lr}, {"grad_norm", grad_norm}, {"time_s", dt},
-                          {"data_s", std::chrono::duration<double>(t_loaded - t0).count()},
+                          {"data_s", data_wait},
                           {"samples_per_s", samples_per_s}, {"gflops", gflops}, {"mfu", mfu}, {"skipped", skipped}};
       if (world > 1) {
         m["ranks"] = world;
