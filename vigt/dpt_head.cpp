@@ -78,17 +78,26 @@ Tensor DptHead::resize_level_tokens(const Tensor& tokens) const {
   return permute(reshape(grid, {B, E, hi * wi}), {0, 2, 1});                        // [B, hi*wi, E]
 }
 
+Tensor DptHead::scaled_uv_embedding(int64_t channels, int64_t h, int64_t w, Device device) const {
+  std::lock_guard<std::mutex> lock(uv_cache_mutex_);
+  for (const UvCache& c : uv_cache_)
+    if (c.channels == channels && c.h == h && c.w == w && c.device == device) return c.value;
+  const double aspect = double(config.dpt_output_shape[1]) / double(config.dpt_output_shape[0]);
+  NoGradGuard constant;  // a training forward must not record (or backpropagate into) a cached constant
+  uv_cache_.push_back({channels, h, w, device, sincos_uv_embedding(channels, h, w, aspect, device) * 0.1});
+  return uv_cache_.back().value;
+}
+
 Tensor DptHead::forward(const std::vector<Tensor>& bev_tokens) const {
   const int64_t Ho = config.dpt_output_shape[0], Wo = config.dpt_output_shape[1];
   const int64_t hi = Ho / 4, wi = Wo / 4;
-  const double aspect = double(Wo) / double(Ho);
   std::vector<Tensor> levels;
   for (int i = 0; i < 4; ++i) {
     Tensor t = norm->forward(resize_level_tokens(bev_tokens[i]));                   // [B, hi*wi, E]
     const int64_t B = t.size(0), E = t.size(2);
     Tensor x = reshape(permute(t, {0, 2, 1}), {B, E, hi, wi});                      // [B, E, hi, wi]
     x = projects[i]->forward(x);                                                    // [B, oc_i, hi, wi]
-    if (config.dpt_pos_embed) x = x + sincos_uv_embedding(x.size(1), hi, wi, aspect, x.device()) * 0.1;
+    if (config.dpt_pos_embed) x = x + scaled_uv_embedding(x.size(1), hi, wi, x.device());
     if (i == 0) x = resize0->forward(x);                                            // [B, oc0, 4hi, 4wi]
     if (i == 1) x = resize1->forward(x);                                            // [B, oc1, 2hi, 2wi]
     if (i == 3) x = resize3->forward(x);                                            // [B, oc3, hi/2, wi/2]
@@ -101,7 +110,7 @@ Tensor DptHead::forward(const std::vector<Tensor>& bev_tokens) const {
   out = refinenet[0]->forward(out, levels[0], {0, 0});                              // [B, F, 8hi, 8wi]
   out = output_conv1->forward(out);                                                 // [B, F, 8hi, 8wi]
   out = interpolate_bilinear(out, {Ho, Wo}, /*align_corners=*/true);                // [B, F, Ho, Wo]
-  if (config.dpt_pos_embed) out = out + sincos_uv_embedding(out.size(1), Ho, Wo, aspect, out.device()) * 0.1;
+  if (config.dpt_pos_embed) out = out + scaled_uv_embedding(out.size(1), Ho, Wo, out.device());
   return out;
 }
 

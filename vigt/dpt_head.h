@@ -2,6 +2,7 @@
 // The DPT head as released (vigt-reference.md 2.5): four BEV token maps -> one BEV feature map.
 // Names match "model.encoder.latent_decoder.dpt.".
 #include <memory>
+#include <mutex>
 #include <vector>
 
 #include "nn/layers.h"
@@ -40,6 +41,10 @@ class DptHead : public nn::Module {
   Tensor forward(const std::vector<Tensor>& bev_tokens) const;
   // DPTWrapper._resize_level_tokens: [B, Qh*Qw, E] -> [B, hi*wi, E] on the intermediate grid.
   Tensor resize_level_tokens(const Tensor& tokens) const;
+  // 0.1 * sincos_uv_embedding(channels, h, w): a constant of the configuration, made once per size and
+  // device and kept. Made per forward, its ~28M sines and cosines at the paper size (and the copy to
+  // the GPU) were most of the host's 78 ms of a 88 ms GPU forward.
+  Tensor scaled_uv_embedding(int64_t channels, int64_t h, int64_t w, Device device) const;
 
   ViGTConfig config;
   std::shared_ptr<nn::LayerNorm> norm;
@@ -49,6 +54,15 @@ class DptHead : public nn::Module {
   std::vector<std::shared_ptr<nn::Conv2d>> layer_rn;
   std::vector<std::shared_ptr<FeatureFusionBlock>> refinenet;  // refinenet[i] = "refinenet{i+1}"
   std::shared_ptr<nn::Conv2d> output_conv1;
+
+ private:
+  struct UvCache {
+    int64_t channels, h, w;
+    Device device;
+    Tensor value;
+  };
+  mutable std::mutex uv_cache_mutex_;
+  mutable std::vector<UvCache> uv_cache_;  // five entries per device at most: the four levels and the output
 };
 
 }  // namespace vigt::model
