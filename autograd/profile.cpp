@@ -13,6 +13,8 @@
 
 namespace vigt::profile {
 
+bool host_only();
+
 namespace {
 struct Entry {
   double seconds = 0, flops = 0;
@@ -27,6 +29,7 @@ struct Table {
     std::sort(rows.begin(), rows.end(), [](const auto& a, const auto& b) { return a.second.seconds > b.second.seconds; });
     double total = 0;
     for (const auto& r : rows) total += r.second.seconds;
+    if (host_only()) std::fprintf(stderr, "\nVIGT_PROFILE=host: host time per op, the device not waited for");
     std::fprintf(stderr, "\nVIGT_PROFILE: %-32s %10s %8s %7s %10s\n", "op", "seconds", "calls", "share", "GFLOP/s");
     for (const auto& [name, e] : rows) {
       std::fprintf(stderr, "VIGT_PROFILE: %-32s %10.4f %8lld %6.1f%% ", name.c_str(), e.seconds, (long long)e.calls, 100 * e.seconds / total);
@@ -50,8 +53,16 @@ bool enabled() {
   return on;
 }
 
+bool host_only() {
+  static const bool on = [] {
+    const char* v = std::getenv("VIGT_PROFILE");
+    return v && std::string(v) == "host";
+  }();
+  return on;
+}
+
 double clock_now() {
-  if (cuda::initialized()) cuda::synchronize();
+  if (cuda::initialized() && !host_only()) cuda::synchronize();
   return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count();
 }
 

@@ -8,7 +8,9 @@
 // On the GPU an op only queues kernels, so once a CUDA device is in use every scope waits for the
 // device at its start and end (clock_now): each op's GPU time lands in its own row. This makes a
 // profiled run slower than a plain one (no overlap of host and device work); the shares are what
-// it is for.
+// it is for. VIGT_PROFILE=host skips that wait: each row is then the host's own time in the op
+// (bookkeeping, launches, and any synchronizing copy inside it), which is what paces a GPU run
+// whose host is slower than its kernels.
 #include <cstdint>
 
 namespace vigt::profile {
