@@ -214,10 +214,11 @@ __global__ void __launch_bounds__(kThreads, 1)
       epilogue_store2(e, bt, row + 8, col, d[4 * j + 2], d[4 * j + 3]);
     }
   } else {
-    // Staged epilogue (being measured: VIGT_WGMMA_BN=256, or VIGT_WGMMA_STAGED=1 for 128): the register tile goes to
-    // shared memory with one store per pair, then a rolled loop applies the epilogue with coalesced
-    // stores. Unrolled per-pair epilogues made the BN=256 kernel's code so long that ncu showed 77 % of
-    // its stalls waiting for instruction fetch (bench/NOTES.md).
+    // Staged epilogue (the default; VIGT_WGMMA_STAGED=0 keeps the unrolled one above for 128-wide tiles): the
+    // register tile goes to shared memory with one store per pair, then a rolled loop applies the epilogue
+    // with coalesced stores. Unrolled per-pair epilogues made the BN=256 kernel's code so long that ncu
+    // showed 77 % of its stalls waiting for instruction fetch; for 128-wide tiles the staged one measured
+    // 14-20 % faster at the ViT's K = 1024 shapes and 5 % at K = 4096 (bench/NOTES.md, CUDA GEMM).
     constexpr int ld = BN + 4;  // +4 floats: the 8 rows of a fragment store hit different banks
     float* stage = reinterpret_cast<float*>(smem_raw + (base - raw));
     asm volatile("bar.sync 1, 256;\n" ::: "memory");  // both consumer warpgroups are done reading the stages
@@ -322,7 +323,7 @@ struct DeviceInfo {
   bool is90 = false;  // compute capability 9.0 (sm_90a code runs on nothing else)
   int sms = 132;
   int forced_bn = 0;    // VIGT_WGMMA_BN=128|256 pins the tile width (for benchmarking the choice)
-  bool staged = false;  // VIGT_WGMMA_STAGED=1: the staged epilogue for 128-wide tiles too
+  bool staged = true;   // VIGT_WGMMA_STAGED=0: the unrolled per-pair epilogue for 128-wide tiles (the first version)
 };
 const DeviceInfo& device_info() {
   static const DeviceInfo info = [] {
