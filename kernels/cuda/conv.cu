@@ -31,27 +31,47 @@ template <>
 __device__ __forceinline__ __nv_bfloat16 convert_to<__nv_bfloat16, float>(float v) { return __float2bfloat16_rn(v); }
 
 // Both kernels run on a 2-D grid: y walks the planes (im2col: the rows (n, c, ky, kx) of col;
-// col2im: the planes (n, c) of img), x the positions inside a plane in 32-bit arithmetic (a plane has
-// far fewer than 2^31 elements). A flat 64-bit index needed ~8 int64 divisions per element (an int64
-// division is a ~40-instruction software routine on the GPU). Each thread still decomposes its
-// plane index in int64 and takes one position per plane, so that cost only halved: ncu measured
-// im2col at 0.2 TB/s (bench/NOTES.md, "BF16 autocast"); several positions a thread is the next step.
+// col2im: the planes (n, c) of img), x the positions inside a plane, in 32-bit arithmetic (a plane
+// has far fewer than 2^31 elements). The first version gave each thread one element of a flat
+// 64-bit index: ~8 int64 divisions (each a ~40-instruction routine) per element, and for the
+// paper's 3x3 convolutions at 512 x 512 im2col ran at 0.2 TB/s (6.7 ms of a 95 ms forward; ncu).
+// Now a thread takes kIm2colRun consecutive positions of one row: one division for the first, then
+// increments, and for bf16 columns one 16-byte store.
+constexpr int kIm2colRun = 8;
+
+template <typename To>
+struct alignas(16) ColRun {  // kIm2colRun outputs, stored with one vector store where alignment allows
+  To v[kIm2colRun];
+};
 
 // img [count, C, H, W] of Ti (strides is0..is3), col [count, C*kh*kw, Ho*Wo] of To, contiguous.
 template <typename Ti, typename To>
-__global__ void im2col_kernel(ColGeometry g, int64_t count, const Ti* img, int64_t is0, int64_t is1, int64_t is2, int64_t is3, To* col) {
-  const int64_t k = g.c * g.kh * g.kw, rows = count * k;
+__global__ void im2col_kernel(ColGeometry g, int32_t rows, const Ti* img, int64_t is0, int64_t is1, int64_t is2, int64_t is3, To* col) {
+  const int32_t k = int32_t(g.c * g.kh * g.kw), kw = int32_t(g.kw), kh = int32_t(g.kh);
   const int32_t wo = int32_t(g.wo), p = int32_t(g.ho * g.wo), h = int32_t(g.h), w = int32_t(g.w);
-  for (int64_t r = blockIdx.y; r < rows; r += gridDim.y) {
-    const int64_t n = r / k, row = r % k;
-    const int32_t kx = int32_t(row % g.kw), ky = int32_t((row / g.kw) % g.kh);
-    const int64_t c = row / (g.kw * g.kh);
-    const Ti* plane = img + n * is0 + c * is1;
-    To* out = col + r * p;
-    for (int32_t pos = blockIdx.x * blockDim.x + threadIdx.x; pos < p; pos += gridDim.x * blockDim.x) {
-      const int32_t oy = pos / wo, ox = pos - oy * wo;
-      const int32_t y = oy * int32_t(g.sh) - int32_t(g.ph) + ky, x = ox * int32_t(g.sw) - int32_t(g.pw) + kx;
-      out[pos] = (y >= 0 && y < h && x >= 0 && x < w) ? convert_to<To>(plane[int64_t(y) * is2 + int64_t(x) * is3]) : convert_to<To>(Ti(0.0f));
+  const int32_t sh = int32_t(g.sh), sw = int32_t(g.sw), ph = int32_t(g.ph), pw = int32_t(g.pw);
+  const bool vector_store = sizeof(To) * kIm2colRun == 16 && p % kIm2colRun == 0;
+  for (int32_t r = blockIdx.y; r < rows; r += gridDim.y) {
+    const int32_t n = r / k, row = r - n * k;
+    const int32_t kx = row % kw, ky = (row / kw) % kh, c = row / (kw * kh);
+    const Ti* plane = img + int64_t(n) * is0 + int64_t(c) * is1;
+    To* out = col + int64_t(r) * p;
+    for (int32_t pos0 = (blockIdx.x * blockDim.x + threadIdx.x) * kIm2colRun; pos0 < p; pos0 += gridDim.x * blockDim.x * kIm2colRun) {
+      int32_t oy = pos0 / wo, ox = pos0 - oy * wo;
+      ColRun<To> run;
+#pragma unroll
+      for (int j = 0; j < kIm2colRun; ++j) {
+        const int32_t y = oy * sh - ph + ky, x = ox * sw - pw + kx;
+        run.v[j] = (pos0 + j < p && y >= 0 && y < h && x >= 0 && x < w) ? convert_to<To>(plane[int64_t(y) * is2 + int64_t(x) * is3]) : convert_to<To>(Ti(0.0f));
+        if (++ox == wo) ox = 0, ++oy;
+      }
+      if (vector_store) {
+        *reinterpret_cast<uint4*>(out + pos0) = *reinterpret_cast<const uint4*>(&run);
+      } else {
+#pragma unroll
+        for (int j = 0; j < kIm2colRun; ++j)
+          if (pos0 + j < p) out[pos0 + j] = run.v[j];
+      }
     }
   }
 }
@@ -59,13 +79,14 @@ __global__ void im2col_kernel(ColGeometry g, int64_t count, const Ti* img, int64
 // img [count, C, H, W] contiguous (written) from col [count, C*kh*kw, Ho*Wo] contiguous.
 template <typename T>
 __global__ void col2im_kernel(ColGeometry g, int64_t count, const T* col, T* img) {
-  const int64_t k = g.c * g.kh * g.kw, planes = count * g.c;
+  const int64_t k = g.c * g.kh * g.kw;
+  const int32_t planes = int32_t(count * g.c), channels = int32_t(g.c);
   const int32_t p = int32_t(g.ho * g.wo), w = int32_t(g.w), plane = int32_t(g.h * g.w), ho = int32_t(g.ho), wo = int32_t(g.wo);
   const int32_t kh = int32_t(g.kh), kw = int32_t(g.kw), sh = int32_t(g.sh), sw = int32_t(g.sw), ph = int32_t(g.ph), pw = int32_t(g.pw);
-  for (int64_t q = blockIdx.y; q < planes; q += gridDim.y) {
-    const int64_t n = q / g.c, c = q % g.c;
-    const T* taps = col + (n * k + c * kh * kw) * p;  // the kh * kw rows of channel c
-    T* out = img + q * plane;
+  for (int32_t q = blockIdx.y; q < planes; q += gridDim.y) {
+    const int32_t n = q / channels, c = q - n * channels;
+    const T* taps = col + (int64_t(n) * k + int64_t(c) * kh * kw) * p;  // the kh * kw rows of channel c
+    T* out = img + int64_t(q) * plane;
     for (int32_t i = blockIdx.x * blockDim.x + threadIdx.x; i < plane; i += gridDim.x * blockDim.x) {
       const int32_t y = i / w, x = i - y * w;
       T acc = T(0);
@@ -90,9 +111,9 @@ dim3 plane_grid(int64_t plane, int64_t planes) {
   return dim3(unsigned(std::max<int64_t>(1, std::min<int64_t>(bx, 4096))), unsigned(std::max<int64_t>(1, std::min<int64_t>(planes, 65535))));
 }
 
-void check_plane(int64_t plane) {
-  if (plane >= (int64_t(1) << 30))
-    throw std::invalid_argument("kernels/cuda/conv.cu: a plane of " + std::to_string(plane) + " elements is beyond the kernels' 32-bit positions");
+void check_plane(int64_t extent) {
+  if (extent >= (int64_t(1) << 30))
+    throw std::invalid_argument("kernels/cuda/conv.cu: " + std::to_string(extent) + " planes or elements in one are beyond the kernels' 32-bit indices");
 }
 
 ColGeometry col_geometry(int64_t c, int64_t h, int64_t w, int64_t ho, int64_t wo, const Conv2dGeometry& g) {
@@ -107,9 +128,10 @@ int64_t group_size(int64_t n, int64_t col_elems_per_image, size_t elem) {
 
 template <typename Ti, typename To>
 void im2col_typed(const ColGeometry& g, const Tensor& img, const Tensor& col) {
-  check_plane(std::max(g.ho * g.wo, g.h * g.w));
-  const dim3 grid = plane_grid(g.ho * g.wo, img.size(0) * g.c * g.kh * g.kw);
-  im2col_kernel<Ti, To><<<grid, detail::kThreads>>>(g, img.size(0), static_cast<const Ti*>(img.raw_data()), img.stride(0), img.stride(1), img.stride(2),
+  const int64_t rows = img.size(0) * g.c * g.kh * g.kw;
+  check_plane(std::max({g.ho * g.wo, g.h * g.w, rows}));
+  const dim3 grid = plane_grid((g.ho * g.wo + kIm2colRun - 1) / kIm2colRun, rows);
+  im2col_kernel<Ti, To><<<grid, detail::kThreads>>>(g, int32_t(rows), static_cast<const Ti*>(img.raw_data()), img.stride(0), img.stride(1), img.stride(2),
                                                     img.stride(3), static_cast<To*>(col.raw_data()));
   detail::check_launch("im2col");
 }
@@ -123,7 +145,7 @@ void im2col(const ColGeometry& g, const Tensor& img, const Tensor& col) {
 }
 
 void col2im(const ColGeometry& g, const Tensor& col, const Tensor& img) {
-  check_plane(std::max(g.ho * g.wo, g.h * g.w));
+  check_plane(std::max({g.ho * g.wo, g.h * g.w, img.size(0) * g.c}));
   VIGT_CUDA_DISPATCH_FLOATING(img.dtype(), "col2im", [&] {
     col2im_kernel<scalar_t><<<plane_grid(g.h * g.w, img.size(0) * g.c), detail::kThreads>>>(g, img.size(0), col.data<scalar_t>(), img.data<scalar_t>());
     detail::check_launch("col2im");
@@ -169,6 +191,15 @@ DType check(const char* op, const Tensor& w, std::initializer_list<const Tensor*
 // t in the products' dtype (no copy when it already is).
 Tensor in_compute_type(const Tensor& t, DType compute) { return t.dtype() == compute ? t : cast(t, compute); }
 
+// A 1x1 convolution with stride 1 and no padding: col == x, so the products read x (as [N, C, H*W],
+// in the products' dtype) directly.
+bool is_pointwise(const Conv2dGeometry& g) { return g.kh == 1 && g.kw == 1 && g.sh == 1 && g.sw == 1 && g.ph == 0 && g.pw == 0; }
+
+Tensor pointwise_columns(const Tensor& x, DType compute) {
+  const Tensor xc = x.is_contiguous() ? x : contiguous_copy(x);
+  return in_compute_type(view::reshape_view(xc, {x.size(0), x.size(1), x.size(2) * x.size(3)}), compute);
+}
+
 }  // namespace
 
 void conv2d_forward(const Tensor& x, const Tensor& w, const Tensor& bias, const Conv2dGeometry& g, const Tensor& out) {
@@ -178,6 +209,10 @@ void conv2d_forward(const Tensor& x, const Tensor& w, const Tensor& bias, const 
   const Tensor out3 = view::reshape_view(out, {n, o, p});
   const double beta = init_with_bias(out3, bias);
   const Tensor wm = as_matrix(w, o);  // [O, K]
+  if (is_pointwise(g)) {  // x [N, C, H*W] is the column matrix itself: no im2col pass, no buffer
+    bmm(view::expand(wm, {n, o, k}), pointwise_columns(x, ct), out3, beta);
+    return;
+  }
   const ColGeometry cg = col_geometry(c, x.size(2), x.size(3), ho, wo, g);
   const int64_t group = group_size(n, k * p, dtype_size(ct));
   for (int64_t n0 = 0; n0 < n; n0 += group) {
@@ -199,6 +234,14 @@ void conv2d_backward(const Tensor& grad_out, const Tensor& x, const Tensor& w, c
   const int64_t group = group_size(n, k * p, x.element_size());
   if (grad_w.defined()) cuda::fill(grad_w, 0.0);
   const Tensor gwm = grad_w.defined() ? view::reshape_view(grad_w, {o, k}) : Tensor();
+  if (is_pointwise(g)) {  // the columns are x itself, and grad_x is W^T G without col2im
+    if (grad_w.defined()) {
+      const Tensor cols = pointwise_columns(x, ct);  // [N, C, P]
+      for (int64_t i = 0; i < n; ++i) bmm(view::select(g3, 0, i), view::transpose(view::select(cols, 0, i), 0, 1), gwm, 1.0);
+    }
+    if (grad_x.defined()) bmm(view::expand(view::transpose(wm, 0, 1), {n, k, o}), g3, view::reshape_view(grad_x, {n, c, p}), 0.0);
+    return;
+  }
   for (int64_t n0 = 0; n0 < n; n0 += group) {
     const int64_t cnt = std::min(group, n - n0);
     Tensor col = empty({cnt, k, p}, ct, Device::cuda);  // im2col(x), the products' operand
