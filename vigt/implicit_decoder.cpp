@@ -46,8 +46,14 @@ Tensor ImplicitDecoder::forward(const Tensor& bev, const Tensor& queries, Decode
   Tensor zr = sample(bev, narrow(qn, 2, 0, 2) + dq);                       // [B, N, F] (not clamped: border padding)
   Tensor f = concat({zq, zr}, 2);                                          // [B, N, 2F]
   Tensor net = query_projection->forward(qn);                              // [B, N, W]
+  // The blocks' feature projections all read f: as one product f reads once (and under BF16 autocast is
+  // cast once) instead of once per block; block k adds its own W columns. Same sums as five products.
+  std::vector<Tensor> weights, biases;
+  for (const auto& p : feature_projections) weights.push_back(p->weight), biases.push_back(p->bias);
+  Tensor projected = linear(f, concat(weights, 0), concat(biases, 0));    // [B, N, blocks*W]
+  const int64_t W = net.size(2);
   for (size_t k = 0; k < feature_projections.size(); ++k) {
-    net = net + feature_projections[k]->forward(f);                        // [B, N, W]
+    net = net + narrow(projected, 2, int64_t(k) * W, W);                  // [B, N, W]
     net = residuals[k]->forward(net);                                      // [B, N, W]
   }
   return select(occupancy->forward(relu(net)), 2, 0);                      // [B, N]
