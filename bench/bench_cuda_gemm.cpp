@@ -2,7 +2,8 @@
 // measured in the same run, at the ViT shapes.
 //
 // Names: vigt/<variant>/<dtype>/<layout>/MxNxK and cublas/<dtype>/<layout>/MxNxK, dtype one of
-//   bf16 (bf16 in, bf16 out, f32 accumulation), tf32 (f32 in and out, TF32 tensor cores), f32 (exact f32).
+//   bf16 (bf16 in, bf16 out, f32 accumulation), bf16f32 (bf16 in, f32 out: BF16 autocast's products, NT as
+//   a Linear), tf32 (f32 in and out, TF32 tensor cores), f32 (exact f32).
 // Timing: CUDA events around kInner back-to-back products (launch gaps amortised, as in a model's
 // forward), manual time = elapsed / kInner; warm-up launches before timing; inputs rotate among
 // kSets operand sets (larger than the L2 together) drawn from uniform random data; run with
@@ -90,9 +91,14 @@ struct Shape {
 };
 
 // Operand set s of a product: A, B windows into the pool at different offsets; C its own buffer.
+// dtype: "f32", "tf32", "bf16" (bf16 in and out) or "bf16f32" (bf16 operands, f32 result: what BF16
+// autocast asks of the GEMM, autograd/autocast.h).
+DType operand_type(const std::string& dtype) { return dtype.rfind("bf16", 0) == 0 ? DType::bf16 : DType::f32; }
+DType result_type(const std::string& dtype) { return dtype == "bf16" ? DType::bf16 : DType::f32; }
+
 GemmParams params(const Shape& sh, const std::string& dtype, bool nt, int s, void* c) {
   GemmParams p;
-  const DType in = dtype == "bf16" ? DType::bf16 : DType::f32;
+  const DType in = operand_type(dtype);
   const size_t es = vigt::dtype_size(in);
   const char* base = static_cast<const char*>(pool(in));
   const size_t a_elems = size_t(sh.m * sh.k), b_elems = size_t(sh.k * sh.n);
@@ -106,7 +112,7 @@ GemmParams params(const Shape& sh, const std::string& dtype, bool nt, int s, voi
   p.b = base + b_off * es, p.trans_b = nt, p.ldb = nt ? sh.k : sh.n;
   p.c = c, p.ldc = sh.n;
   p.a_type = p.b_type = in;
-  p.c_type = in;
+  p.c_type = result_type(dtype);
   p.allow_tf32 = dtype == "tf32";
   return p;
 }
@@ -116,8 +122,8 @@ void run(benchmark::State& state, GemmVariant v, Shape sh, std::string dtype, bo
     state.SkipWithError("no CUDA device on this machine");
     return;
   }
-  const DType in = dtype == "bf16" ? DType::bf16 : DType::f32;
-  const size_t c_bytes = size_t(sh.m * sh.n) * vigt::dtype_size(in);
+  const DType out = result_type(dtype);
+  const size_t c_bytes = size_t(sh.m * sh.n) * vigt::dtype_size(out);
   std::vector<void*> cs(kSets + 1, nullptr);
   for (auto& c : cs) VIGT_CUDA_CHECK(cudaMalloc(&c, c_bytes));
   std::vector<GemmParams> ps;
@@ -158,7 +164,7 @@ void run(benchmark::State& state, GemmVariant v, Shape sh, std::string dtype, bo
     vigt::cuda::gemm(ps[0], v);
     vigt::cuda::gemm(ref, GemmVariant::cublas);
     VIGT_CUDA_CHECK(cudaDeviceSynchronize());
-    const auto got = download(ps[0].c, in, size_t(sh.m * sh.n)), want = download(ref.c, in, size_t(sh.m * sh.n));
+    const auto got = download(ps[0].c, out, size_t(sh.m * sh.n)), want = download(ref.c, out, size_t(sh.m * sh.n));
     double num = 0, den = 0;
     for (size_t i = 0; i < got.size(); ++i) {
       num += (got[i] - want[i]) * (got[i] - want[i]);
@@ -194,6 +200,8 @@ int register_all() {
       reg(GemmVariant::wgmma_bf16, sh, "bf16", nt, 50);
       reg(GemmVariant::mma_bf16, sh, "bf16", nt, 50);
     }
+    reg(GemmVariant::cublas, sh, "bf16f32", true, 50);
+    reg(GemmVariant::wgmma_bf16, sh, "bf16f32", true, 50);
     reg(GemmVariant::cublas, sh, "tf32", false, 50);
     reg(GemmVariant::mma_tf32, sh, "tf32", false, 50);
     reg(GemmVariant::cublas, sh, "f32", false, 10);
