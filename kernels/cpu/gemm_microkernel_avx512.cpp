@@ -291,6 +291,15 @@ void direct_tile(const GemmArgs<float>& g, int64_t i0, int64_t j0, const float* 
   const float* a = g.a + i0 * g.rs_a;
   const float* b = bp;
   const int64_t rs_a = g.rs_a, cs_a = g.cs_a, k = g.k;
+  {
+    // The tile's C lines fetched for writing while the k loop runs: batches of small products (96 x 64^3,
+    // 4.7 MB, outside L2) otherwise stall on C's write misses at the store (bench_gemm: +5 % there).
+    float* c = g.c + i0 * g.ldc + j0;
+    for (int i = 0; i < ROWS; ++i) {
+      _m_prefetchw(c + i * g.ldc);
+      if constexpr (NV == 2) _m_prefetchw(c + i * g.ldc + 16);
+    }
+  }
   for (int64_t p = 0; p < k; ++p) {
     const __m512 b0 = _mm512_maskz_loadu_ps(m0, b);
     const __m512 b1 = NV == 2 ? _mm512_maskz_loadu_ps(m1, b + 16) : b0;
