@@ -5,6 +5,7 @@
 #include "kernels/cuda/copy.h"
 #include "kernels/cuda/grid_sample.h"
 #include "kernels/cuda/launch.cuh"
+#include "tensor/view.h"
 
 namespace vigt::cuda {
 
@@ -101,6 +102,30 @@ __global__ void forward_kernel(Geometry g, const T* x, const T* grid, T* out) {
       for (int k = 0; k < 4; ++k)
         if (s.off[k] >= 0) v = add_rn(v, mul_rn(plane[s.off[k]], s.w[k]));
       *dst = v;
+    }
+  }
+}
+
+// Point sampling with both x and out channels-last (x [N, H, W, C] and out [N, Ho, Wo, C] in memory; g.xs
+// are x's strides as [N, C, H, W], so xs[1] == 1): one warp per point, lanes across channels, so each
+// tap's read and the store are C consecutive values. The per-point kernel above reads one float per
+// 32-byte sector from an NCHW x and ran the decoder's two 300K-point x 256-channel samples at ~0.2 TB/s
+// (1.7 ms each, bench/NOTES.md). Same taps, order and roundings as forward_kernel: the same bits.
+template <typename T>
+__global__ void forward_channels_last_kernel(Geometry g, const T* x, const T* grid, T* out) {
+  const int64_t p_count = g.ho * g.wo, points = g.n * p_count;
+  const int lane = int(threadIdx.x % 32);
+  const int64_t warps = int64_t(gridDim.x) * (blockDim.x / 32);
+  for (int64_t q = (int64_t(blockIdx.x) * blockDim.x + threadIdx.x) / 32; q < points; q += warps) {
+    const Sample<T> s = sample_of(g, grid, q);
+    const T* img = x + (q / p_count) * g.xs[0];
+    T* dst = out + q * g.c;
+    for (int64_t c = lane; c < g.c; c += 32) {
+      T v = T(0);
+#pragma unroll
+      for (int k = 0; k < 4; ++k)
+        if (s.off[k] >= 0) v = add_rn(v, mul_rn(img[s.off[k] + c], s.w[k]));
+      dst[c] = v;
     }
   }
 }
@@ -236,13 +261,38 @@ void input_grad(const Geometry& g, const Tensor& gy, const Tensor& grid, const T
 
 }  // namespace
 
+bool is_channels_last(const Tensor& t) {
+  // [N, C, H, W] stored as [N, H, W, C]: exactly the strides of permute(contiguous [N, H, W, C], {0, 3, 1, 2}).
+  const int64_t c = t.size(1), h = t.size(2), w = t.size(3);
+  return t.stride(1) == 1 && t.stride(3) == c && t.stride(2) == w * c && t.stride(0) == h * w * c;
+}
+
 void grid_sample_forward(const Tensor& x, const Tensor& grid, GridPadding padding, bool align_corners, const Tensor& out) {
   check_shapes(x, grid, "grid_sample_forward");
-  check_contiguous_out(out, {x.size(0), x.size(1), grid.size(1), grid.size(2)}, "grid_sample output");
+  const Shape out_shape{x.size(0), x.size(1), grid.size(1), grid.size(2)};
+  const bool channels_last = out.device() == Device::cuda && out.shape() == out_shape && is_channels_last(out);
+  if (!channels_last) check_contiguous_out(out, out_shape, "grid_sample output");
   if (x.dtype() != grid.dtype() || out.dtype() != x.dtype()) throw std::invalid_argument("kernels/cuda/grid_sample.cu: dtypes differ");
-  const Geometry g = geometry(x, grid, Tensor(), padding, align_corners);
-  const int64_t points = g.n * g.ho * g.wo;
+  const int64_t points = x.size(0) * grid.size(1) * grid.size(2);
   if (points == 0) return;
+  if (channels_last) {
+    // x to channels-last first unless it is already: one pass over x (67 MB for the paper's BEV map, ~0.05 ms)
+    // buys coalesced taps for every point. The copy goes back to the pool once its kernels are queued
+    // (workspace.h's rule: one stream).
+    Tensor xl = x;
+    if (!is_channels_last(x)) {
+      xl = view::permute(empty({x.size(0), x.size(2), x.size(3), x.size(1)}, x.dtype(), Device::cuda), {0, 3, 1, 2});
+      copy_strided(xl, x);
+    }
+    const Geometry g = geometry(xl, grid, Tensor(), padding, align_corners);
+    const unsigned blocks = detail::grid_for(points * 32);
+    VIGT_CUDA_DISPATCH_FLOATING(x.dtype(), "grid_sample", [&] {
+      forward_channels_last_kernel<scalar_t><<<blocks, detail::kThreads>>>(g, xl.data<scalar_t>(), grid.data<scalar_t>(), out.data<scalar_t>());
+      detail::check_launch("grid_sample forward (channels-last)");
+    });
+    return;
+  }
+  const Geometry g = geometry(x, grid, Tensor(), padding, align_corners);
   VIGT_CUDA_DISPATCH_FLOATING(x.dtype(), "grid_sample", [&] {
     forward_kernel<scalar_t><<<detail::grid_for(points), detail::kThreads>>>(g, x.data<scalar_t>(), grid.data<scalar_t>(), out.data<scalar_t>());
     detail::check_launch("grid_sample forward");

@@ -16,7 +16,8 @@ namespace vigt::cuda {
 
 using cpu::GridPadding;
 
-// x [N, C, H, W] any strides, grid [N, Ho, Wo, 2] any strides, out [N, C, Ho, Wo] contiguous.
+// x [N, C, H, W] any strides, grid [N, Ho, Wo, 2] any strides, out [N, C, Ho, Wo] contiguous or
+// channels-last (stored [N, Ho, Wo, C]; then x is read channels-last too, copied so if it is not).
 void grid_sample_forward(const Tensor& x, const Tensor& grid, GridPadding padding, bool align_corners, const Tensor& out);
 // grad_out [N, C, Ho, Wo] any strides; grad_x [N, C, H, W] and grad_grid [N, Ho, Wo, 2] contiguous
 // outputs, either may be undefined.

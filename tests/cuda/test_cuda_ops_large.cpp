@@ -119,6 +119,39 @@ TEST_CASE("cuda/scatters with many duplicate targets agree with the CPU") {
   run_all({sel, gat, sca, gs, gsb});
 }
 
+TEST_CASE("cuda/grid_sample of points (a 1 x P grid) is channels-last and gives the CPU's bits, forward and backward") {
+  if (!have_gpu()) return;
+  Generator gen(11);
+  // 70 channels: two full warps of lanes and a partial third; x read as given (NCHW: copied to
+  // channels-last inside), as a non-contiguous view, and already channels-last (read in place).
+  const Tensor big = uniform({2, 75, 33, 41}, -1, 1, DType::f32, gen);
+  const Tensor x = contiguous(narrow(big, 1, 3, 70)), grid = uniform({2, 1, 5000, 2}, -1.1, 1.1, DType::f32, gen);
+  const Tensor w = uniform({2, 70, 1, 5000}, -1, 1, DType::f32, gen);
+  for (const bool border : {false, true}) {
+    const GridSamplePadding pad = border ? GridSamplePadding::border : GridSamplePadding::zeros;
+    CAPTURE(border);
+    const Tensor xh = x.detach().set_requires_grad(), gh = grid.detach().set_requires_grad();
+    const Tensor want = grid_sample(xh, gh, pad, false);
+    backward(want, w);
+    const std::vector<double> want_gx = to_vector(xh.grad()), want_gg = to_vector(gh.grad());
+    const Tensor big_d = to_device(big, Device::cuda);
+    const Tensor cl = permute(to_device(contiguous(permute(x, {0, 2, 3, 1})), Device::cuda), {0, 3, 1, 2});
+    for (const Tensor& xd_view : {to_device(x, Device::cuda), narrow(big_d, 1, 3, 70), cl}) {
+      const Tensor xd = xd_view.detach().set_requires_grad(), gd = to_device(grid, Device::cuda).set_requires_grad();
+      const Tensor got = grid_sample(xd, gd, pad, false);
+      CHECK(got.stride(1) == 1);  // the channels-last path was taken
+      CHECK(got.stride(3) == 70);
+      CHECK(to_vector(got) == to_vector(want));
+      backward(got, to_device(w, Device::cuda));
+      CHECK(to_vector(xd.grad()) == want_gx);
+      const std::vector<double> gg = to_vector(gd.grad());
+      double worst = 0;  // grad_grid sums over channels in double on both, in the same order
+      for (size_t i = 0; i < gg.size(); ++i) worst = std::max(worst, std::abs(gg[i] - want_gg[i]) / (1e-6 + std::abs(want_gg[i])));
+      CHECK(worst < 1e-6);
+    }
+  }
+}
+
 TEST_CASE("cuda/backward kernels are deterministic, and grid_sample's input gradient is the CPU's bit for bit") {
   if (!have_gpu()) return;
   Generator gen(9);

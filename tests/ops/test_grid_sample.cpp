@@ -60,6 +60,7 @@ std::vector<OpCase> grid_sample_cases() {
       {{1, 2, 4, 5}, {1, 3, 3, 2}, true, false, 1.4},
       {{1, 1, 3, 3}, {1, 2, 4, 2}, true, true, 1.3},
       {{1, 3, 8, 8}, {1, 1, 6, 2}, true, false, 1.1},  // the decoder's shape: points as a 1 x P grid
+      {{2, 34, 4, 5}, {2, 1, 7, 2}, false, false, 1.2},  // points on CUDA: channels-last, lanes over 34 channels
   };
   std::vector<OpCase> cases;
   for (const auto& cfg : cfgs) {
