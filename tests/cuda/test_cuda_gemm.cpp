@@ -17,6 +17,8 @@
 // A wrong index or a missed tile gives errors of order S itself, 100x or more above every bound here.
 #include <doctest/doctest.h>
 
+#include <array>
+
 #include <cuda_runtime.h>
 
 #include <algorithm>
@@ -334,6 +336,27 @@ TEST_CASE("cuda/gemm/epilogues bias, bias+gelu, residual, bias+residual, alpha/b
           run_case(c, v, seed++);
         }
       }
+}
+
+// More output tiles than the GPU has SMs (several waves; a persistent kernel walks several tiles a
+// block, with its stage ring wrapping inside tiles at k = 520 and across them at k = 72), over a batch.
+TEST_CASE("cuda/gemm/more tiles than SMs, every layout, batched, with an epilogue") {
+  if (skip_without_gpu()) return;
+  uint32_t seed = 1500;
+  for (GemmVariant v : variants_for(DType::bf16)) {
+    if (v == GemmVariant::naive || v == GemmVariant::smem_tiled) continue;
+    for (int layout = 0; layout < 4; ++layout)
+      for (const auto& [m, n, k, batch] : {std::array<int64_t, 4>{1030, 1100, 72, 2}, std::array<int64_t, 4>{1600, 1400, 520, 1}}) {
+        Case c;
+        c.in = DType::bf16, c.out = layout % 2 ? DType::bf16 : DType::f32;
+        c.m = m, c.n = n, c.k = k, c.batch = batch;
+        c.ta = layout & 2, c.tb = layout & 1;
+        c.epilogue = k == 72 ? GemmEpilogue::bias_residual : GemmEpilogue::none;
+        c.alpha = k == 72 ? 1.5f : 1.0f;
+        if (!runnable(c, v)) continue;
+        run_case(c, v, seed++);
+      }
+  }
 }
 
 TEST_CASE("cuda/gemm/long K keeps the argued accumulation error") {
