@@ -208,6 +208,12 @@ int register_all() {
     reg(GemmVariant::register_tiled, sh, "f32", false, 10);
     reg(GemmVariant::register_tiled, sh, "bf16", false, 10);
   }
+  // The decoder's Linears under autocast: 300K points through 32 -> 32 (the residual blocks) and the five
+  // feature projections as one 512 -> 160 product. Memory-bound: ~20 us and ~0.11 ms to read and write once.
+  for (const Shape& sh : {Shape{300000, 32, 32}, Shape{300000, 160, 512}}) {
+    reg(GemmVariant::cublas, sh, "bf16f32", true, 20);
+    reg(GemmVariant::wgmma_bf16, sh, "bf16f32", true, 20);
+  }
   // Split-K (GemmParams::split_k): the decoder's Linear weight gradient over 150K points (32 x 32 outputs:
   // one tile) and a DPT 3x3 convolution's weight gradient over a 128^2 image (256 x 2304, K = 16384),
   // each by shape and unsplit, with cuBLAS.
