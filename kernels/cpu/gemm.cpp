@@ -59,13 +59,21 @@ void scale_c(const GemmArgs<T>& g) {
 constexpr double kParallelMinFlops = 4.0e6;
 // Each extra thread should get at least this much work.
 constexpr double kFlopsPerThread = 2.0e6;
+// ... and this many output tiles (12 x 32, the AVX-512 sgemm tile). Threads split the tiles, never K,
+// so every element's sum is the same at any thread count; but a product of few tiles gains nothing
+// from a second thread except the barriers of every K block: a Linear's weight gradient 32 x 32 over
+// 8192 points (3 tiles, TN) took 134 us on 1 thread and 308 us on 2 (Zen 5, quiet); 32 x 256 (24
+// tiles) 1267 and 620 us.
+constexpr int64_t kTilesPerThread = 8;
 
 int gemm_threads(int64_t m, int64_t n, int64_t k) {
   if (omp_in_parallel()) return 1;
   const double flops = 2.0 * double(m) * double(n) * double(k);
   if (flops < kParallelMinFlops) return 1;
+  const int64_t tiles = ((m + 11) / 12) * ((n + 31) / 32);
+  const int64_t by_tiles = std::max<int64_t>(1, tiles / kTilesPerThread);
   const int max_threads = omp_get_max_threads();
-  return std::max(1, std::min<int>(max_threads, int(flops / kFlopsPerThread)));
+  return int(std::max<int64_t>(1, std::min<int64_t>({int64_t(max_threads), int64_t(flops / kFlopsPerThread), by_tiles})));
 }
 
 // The no-pack path pays off when packing would cost a sizeable share of the math: few columns (each A
