@@ -17,11 +17,10 @@
 // A wrong index or a missed tile gives errors of order S itself, 100x or more above every bound here.
 #include <doctest/doctest.h>
 
-#include <array>
-
 #include <cuda_runtime.h>
 
 #include <algorithm>
+#include <array>
 #include <cmath>
 #include <cstring>
 #include <random>
