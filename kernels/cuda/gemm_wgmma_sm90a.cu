@@ -1,6 +1,7 @@
 // BF16 GEMM on Hopper's own path (sm_90a): the bulk tensor copy engine (TMA) loads 128-byte-swizzled
 // tiles into shared memory, completing on mbarriers, and warpgroup MMA (wgmma.mma_async m64n128k16)
-// reads them straight from shared memory. f32 accumulation in registers, fused epilogue from registers.
+// reads them straight from shared memory. f32 accumulation in registers; the fused epilogue stages the
+// tile through shared memory for coalesced stores (or, VIGT_WGMMA_STAGED=0, stores from registers).
 //
 // Block tile 128 (M) x BN (N, 128 or 256), K step 64, a ring of 5 (4) stages. 384 threads = 3 warpgroups:
 // warpgroup 0 is the producer (one thread issues the TMA copies), warpgroups 1 and 2 are consumers,
@@ -218,7 +219,7 @@ __global__ void __launch_bounds__(kThreads, 1)
     // register tile goes to shared memory with one store per pair, then a rolled loop applies the epilogue
     // with coalesced stores. Unrolled per-pair epilogues made the BN=256 kernel's code so long that ncu
     // showed 77 % of its stalls waiting for instruction fetch; for 128-wide tiles the staged one measured
-    // 14-20 % faster at the ViT's K = 1024 shapes and 5 % at K = 4096 (bench/NOTES.md, CUDA GEMM).
+    // 14-16 % faster at the ViT's K = 1024 shapes, 21 % at 1024^3, 5 % at K = 4096 (bench/NOTES.md, CUDA GEMM).
     constexpr int ld = BN + 4;  // +4 floats: the 8 rows of a fragment store hit different banks
     float* stage = reinterpret_cast<float*>(smem_raw + (base - raw));
     asm volatile("bar.sync 1, 256;\n" ::: "memory");  // both consumer warpgroups are done reading the stages
