@@ -254,7 +254,9 @@ void register_all() {
             ->Unit(benchmark::kMillisecond);
       }
   // The model's small and skinny products (no-pack path): per-head attention and the decoder MLP.
-  const Case small[] = {{216, 216, 64, true}, {216, 64, 216, false}, {65536, 64, 64, false}, {65536, 16, 64, false}};
+  // The last: the tiny decoder's weight gradient g^T x over 8192 points (TN, 3 output tiles).
+  const Case small[] = {{216, 216, 64, true}, {216, 64, 216, false}, {65536, 64, 64, false}, {65536, 16, 64, false},
+                        {32, 32, 8192, false, true}};
   for (const Case& base : big)
     for (bool nt : {false, true})
       for (int t : {1, 2})
