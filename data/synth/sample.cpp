@@ -1,5 +1,7 @@
 #include "data/synth/sample.h"
 
+#include <algorithm>
+#include <cmath>
 #include <cstdio>
 #include <stdexcept>
 
@@ -34,6 +36,26 @@ std::string scene_name(int64_t index) {
   return buf;
 }
 
+namespace {
+
+// f32 [H, W] camera-frame depth (0 = sky) -> u8 [3, H, W]: SynthConfig::ImageContent::depth's encoding.
+Tensor depth_as_image(const Tensor& depth) {
+  const int64_t h = depth.size(0), w = depth.size(1);
+  Tensor out = zeros({3, h, w}, DType::u8);
+  const float* z = depth.data<float>();
+  uint8_t* px = out.data<uint8_t>();
+  for (int64_t i = 0; i < h * w; ++i) {
+    if (z[i] <= 0) continue;
+    const double near = std::min(1.0, 2.0 / z[i]), mid = std::exp(-z[i] / 20.0), far = std::exp(-z[i] / 60.0);
+    px[i] = uint8_t(std::lround(255 * near));
+    px[h * w + i] = uint8_t(std::lround(255 * mid));
+    px[2 * h * w + i] = uint8_t(std::lround(255 * far));
+  }
+  return out;
+}
+
+}  // namespace
+
 void SynthConfig::validate() const {
   if (image_short_side < 8 || image_short_side > 4096)
     throw std::invalid_argument("synth config: image_short_side " + std::to_string(image_short_side) + " is outside [8, 4096] px");
@@ -67,7 +89,9 @@ SynthSample generate_sample(uint64_t dataset_seed, int64_t index, const SynthCon
   ro.ssaa = config.ssaa;
   if (config.render_images)
     for (size_t c = 0; c < s.rig.cameras.size(); ++c)
-      s.images.push_back(render_camera(*s.caster, s.rig.cameras[c], mix64(s.seed, 0xC000 + c), ro));
+      s.images.push_back(config.image_content == SynthConfig::ImageContent::depth
+                             ? depth_as_image(render_depth(*s.caster, s.rig.cameras[c]))
+                             : render_camera(*s.caster, s.rig.cameras[c], mix64(s.seed, 0xC000 + c), ro));
   for (size_t l = 0; l < s.rig.lidars.size(); ++l)
     s.sweeps.push_back(simulate_lidar(*s.caster, s.rig.lidars[l], mix64(s.seed, 0x1D00 + l)));
   const bool want_gt = config.ground_truth == SynthConfig::GroundTruth::always ||

@@ -44,6 +44,13 @@ struct SynthConfig {
   enum class GroundTruth { validation, always, never };
   GroundTruth ground_truth = GroundTruth::validation;  // validation: val and heldout samples only
   bool render_images = true;
+  // What the camera images show. `depth` is a diagnostic control, not data: each pixel encodes the
+  // distance the camera sees there (R = 255 min(1, 2 m / z), G = 255 exp(-z / 20 m),
+  // B = 255 exp(-z / 60 m), black sky), so a model given these images has the scene's geometry in
+  // its input and only has to learn the image-to-BEV mapping; if it still does no better than the
+  // image-blind control, the mapping (projector, training), not the RGB features, is what fails.
+  enum class ImageContent { rgb, depth };
+  ImageContent image_content = ImageContent::rgb;
   // Throws std::invalid_argument naming the option when a value is out of range.
   void validate() const;
 };

@@ -2,6 +2,7 @@
 // loaded from disk and projected with the stored calibration land on the rendered surfaces.
 #include <doctest/doctest.h>
 
+#include <algorithm>
 #include <cmath>
 #include <set>
 
@@ -269,4 +270,47 @@ TEST_CASE("synth/lidar/projected_points_land_on_rendered_surfaces") {
       CHECK(wrong_bracket < bracket - 0.1);
     }
   }
+}
+
+TEST_CASE("synth/render/depth_images_encode_the_rendered_depth") {
+  // The `images=depth` diagnostic control: what the trainer reads (frame.cameras[c].image) must be
+  // the camera's own rendered depth, decodable from the green channel (exp(-z / 20 m)) to within
+  // its 8-bit step, with black sky.
+  SynthConfig config;
+  config.image_content = SynthConfig::ImageContent::depth;
+  const SynthSample s = generate_sample(31, 1, config);
+  REQUIRE(s.frame.cameras.size() == s.rig.cameras.size());
+  int64_t sky = 0;  // over all cameras: a view into a street canyon can be all facade
+  for (size_t c = 0; c < s.rig.cameras.size(); ++c) {
+    const Tensor depth = render_depth(*s.caster, s.rig.cameras[c]);
+    const Tensor& image = s.frame.cameras[c].image;
+    REQUIRE(image.dtype() == DType::u8);
+    const int64_t n = depth.numel();
+    REQUIRE(image.numel() == 3 * n);
+    const float* z = depth.data<float>();
+    REQUIRE(image.is_contiguous());
+    const uint8_t* px = image.data<uint8_t>();
+    int64_t surface = 0, decoded = 0;
+    for (int64_t i = 0; i < n; ++i) {
+      if (z[i] <= 0) {
+        ++sky;
+        CHECK((px[i] | px[n + i] | px[2 * n + i]) == 0);
+        continue;
+      }
+      ++surface;
+      CHECK(px[i] == std::lround(255 * std::min(1.0, 2.0 / z[i])));
+      // Green's step is 20 m / (255 g) in z: within one level the decoded depth is within
+      // 20 / (255 g) m, so compare where g >= 8 (z < ~70 m).
+      const double g = px[n + i];
+      if (g >= 8) {
+        const double z_decoded = -20.0 * std::log(g / 255.0), step = 20.0 / g;
+        if (std::abs(z_decoded - z[i]) <= step) ++decoded;
+      } else {
+        ++decoded;
+      }
+    }
+    CHECK(surface > n / 4);
+    CHECK(decoded == surface);
+  }
+  CHECK(sky > 0);
 }

@@ -92,34 +92,39 @@ class FolderSource final : public FrameSource {
 
 }  // namespace
 
+SynthSpec parse_synth_spec(const std::string& spec) {
+  if (spec.rfind("synth:", 0) != 0) throw std::invalid_argument("--data " + spec + ": not a synth: spec");
+  SynthSpec out;
+  const std::string rest = spec.substr(6);
+  size_t pos = 0;
+  while (pos < rest.size()) {
+    const size_t comma = rest.find(',', pos);
+    const std::string item = rest.substr(pos, comma == std::string::npos ? std::string::npos : comma - pos);
+    pos = comma == std::string::npos ? rest.size() : comma + 1;
+    const size_t eq = item.find('=');
+    if (eq == std::string::npos) throw std::invalid_argument("--data " + spec + ": expected key=value, got '" + item + "'");
+    const std::string key = item.substr(0, eq), value = item.substr(eq + 1);
+    try {
+      if (key == "seed") out.seed = std::stoull(value);
+      else if (key == "scenes") out.scenes = std::stoll(value);
+      else if (key == "res") out.config.image_short_side = std::stoi(value);
+      else if (key == "family") out.family = synth::family_name(synth::family_from_name(value));
+      else if (key == "images" && (value == "rgb" || value == "depth"))
+        out.config.image_content = value == "depth" ? synth::SynthConfig::ImageContent::depth : synth::SynthConfig::ImageContent::rgb;
+      else throw std::invalid_argument("unknown key");
+    } catch (const std::exception&) {
+      throw std::invalid_argument("--data " + spec + ": bad or unknown setting '" + item + "' (keys: seed, scenes, res, family, images=rgb|depth)");
+    }
+  }
+  if (out.scenes < 1) throw std::invalid_argument("--data " + spec + ": scenes must be >= 1");
+  out.config.validate();
+  return out;
+}
+
 std::unique_ptr<FrameSource> open_source(const std::string& spec) {
   if (spec.rfind("synth:", 0) == 0) {
-    uint64_t seed = 0;
-    int64_t scenes = 64;
-    synth::SynthConfig config;
-    std::string family;  // empty: every family
-    std::string rest = spec.substr(6);
-    size_t pos = 0;
-    while (pos < rest.size()) {
-      const size_t comma = rest.find(',', pos);
-      const std::string item = rest.substr(pos, comma == std::string::npos ? std::string::npos : comma - pos);
-      pos = comma == std::string::npos ? rest.size() : comma + 1;
-      const size_t eq = item.find('=');
-      if (eq == std::string::npos) throw std::invalid_argument("--data " + spec + ": expected key=value, got '" + item + "'");
-      const std::string key = item.substr(0, eq), value = item.substr(eq + 1);
-      try {
-        if (key == "seed") seed = std::stoull(value);
-        else if (key == "scenes") scenes = std::stoll(value);
-        else if (key == "res") config.image_short_side = std::stoi(value);
-        else if (key == "family") family = synth::family_name(synth::family_from_name(value));
-        else throw std::invalid_argument("unknown key");
-      } catch (const std::exception&) {
-        throw std::invalid_argument("--data " + spec + ": bad or unknown setting '" + item + "' (keys: seed, scenes, res, family)");
-      }
-    }
-    if (scenes < 1) throw std::invalid_argument("--data " + spec + ": scenes must be >= 1");
-    config.validate();
-    return std::make_unique<SynthSource>(seed, scenes, config, family);
+    SynthSpec s = parse_synth_spec(spec);
+    return std::make_unique<SynthSource>(s.seed, s.scenes, s.config, s.family);
   }
   if (!fs::exists(spec)) throw std::runtime_error("--data " + spec + ": no such folder (use a folder of frames or synth:seed=S,scenes=N)");
   return std::make_unique<FolderSource>(spec);

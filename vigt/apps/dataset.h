@@ -12,6 +12,7 @@
 
 #include "data/frame.h"
 #include "data/query_sampler.h"
+#include "data/synth/sample.h"
 #include "vigt/apps/train_config.h"
 #include "vigt/vigt_model.h"
 
@@ -36,6 +37,16 @@ class FrameSource {
 // "synth:seed=S,scenes=N[,res=R][,family=F]" (family: only that rig family's scenes are in a split) or
 // a folder; throws naming the spec when it is neither.
 std::unique_ptr<FrameSource> open_source(const std::string& spec);
+
+// "synth:seed=S,scenes=N[,res=R][,family=F][,images=rgb|depth]" parsed (training and evaluation
+// read the same spec). Throws std::invalid_argument naming the bad setting and the keys.
+struct SynthSpec {
+  uint64_t seed = 0;
+  int64_t scenes = 64;
+  synth::SynthConfig config;
+  std::string family;  // empty: every family; else only its scenes are in a split
+};
+SynthSpec parse_synth_spec(const std::string& spec);
 
 // One training example: the cameras preprocessed for the network and the queries with labels.
 struct TrainSample {

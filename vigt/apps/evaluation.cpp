@@ -189,42 +189,27 @@ data::Occ3DLabels labels_from_synth(const synth::OccupancyGT& g) {
 EvalSource::EvalSource(const std::string& spec) : spec_(spec) {
   if (spec.rfind("synth:", 0) == 0) {
     synth_ = true;
-    scenes_ = 64;
-    std::stringstream ss(spec.substr(6));
-    std::string item;
-    while (std::getline(ss, item, ',')) {
-      const size_t eq = item.find('=');
-      if (eq == std::string::npos) throw std::invalid_argument("--data " + spec + ": expected key=value, got '" + item + "'");
-      const std::string k = item.substr(0, eq), v = item.substr(eq + 1);
-      try {
-        if (k == "seed") seed_ = std::stoull(v);
-        else if (k == "scenes") scenes_ = std::stoll(v);
-        else if (k == "res") res_ = std::stoll(v);
-        else throw std::invalid_argument("unknown key");
-      } catch (const std::exception&) {
-        throw std::invalid_argument("--data " + spec + ": bad or unknown setting '" + item + "' (keys: seed, scenes, res)");
-      }
-    }
-    if (scenes_ < 1) throw std::invalid_argument("--data " + spec + ": scenes must be >= 1");
+    synth_spec_ = parse_synth_spec(spec);
     return;
   }
   folder_ = open_source(spec);
   root_ = spec;
 }
 
-int64_t EvalSource::size() const { return synth_ ? scenes_ : folder_->size(); }
+int64_t EvalSource::size() const { return synth_ ? synth_spec_.scenes : folder_->size(); }
 
 SampleInfo EvalSource::info(int64_t i) const {
   if (!synth_) return folder_->info(i);
-  return {synth::scene_name(i), synth::family_name(synth::family_of(i)), synth::split_name(synth::split_of(i))};
+  SampleInfo s{synth::scene_name(i), synth::family_name(synth::family_of(i)), synth::split_name(synth::split_of(i))};
+  if (!synth_spec_.family.empty() && s.family != synth_spec_.family) s.split = "excluded";  // as the training source
+  return s;
 }
 
 data::Frame EvalSource::frame(int64_t i, std::optional<data::Occ3DLabels>* gt) const {
   if (synth_) {
-    synth::SynthConfig cfg;
-    cfg.image_short_side = int(res_);
+    synth::SynthConfig cfg = synth_spec_.config;
     cfg.ground_truth = gt ? synth::SynthConfig::GroundTruth::always : synth::SynthConfig::GroundTruth::never;
-    synth::SynthSample s = synth::generate_sample(seed_, i, cfg);
+    synth::SynthSample s = synth::generate_sample(synth_spec_.seed, i, cfg);
     if (gt) *gt = s.gt ? std::optional(labels_from_synth(*s.gt)) : std::nullopt;
     return std::move(s.frame);
   }

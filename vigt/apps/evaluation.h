@@ -85,8 +85,7 @@ class EvalSource {
  private:
   std::string spec_;
   bool synth_ = false;
-  uint64_t seed_ = 0;
-  int64_t scenes_ = 0, res_ = 56;
+  SynthSpec synth_spec_;
   std::unique_ptr<FrameSource> folder_;
   std::string root_;
 };

@@ -31,7 +31,7 @@ int main(int argc, char** argv) {
   double stop = 1e-4;
   bool plain = false, no_voxels = false, per_frame = false, zero_images = false;
   app.add_option("--weights", weights, "checkpoint (ckpt-*.safetensors, a folder of them, or official-key weights)")->required();
-  app.add_option("--data", data_spec, "a folder of frames (vigt-synth output) or synth:seed=S,scenes=N[,res=R]")->required();
+  app.add_option("--data", data_spec, "a folder of frames (vigt-synth output) or synth:seed=S,scenes=N[,res=R][,family=F][,images=rgb|depth]")->required();
   app.add_option("--json", json_path, "write the metrics here");
   app.add_option("--config", config_path, "model config (default: the checkpoint's model_config metadata)");
   app.add_option("--split", splits, "splits to score, comma-separated ('all' for every frame)");

@@ -32,7 +32,7 @@ int main(int argc, char** argv) {
   std::string weights, data_spec, out_dir, config_path, splits = "val,heldout";
   int64_t frames = 1, threads = 0, rays = 8192, image = 512;
   app.add_option("--weights", weights, "checkpoint")->required();
-  app.add_option("--data", data_spec, "a folder of frames or synth:seed=S,scenes=N")->required();
+  app.add_option("--data", data_spec, "a folder of frames or synth:seed=S,scenes=N[,res=R][,family=F][,images=rgb|depth]")->required();
   app.add_option("--out", out_dir, "output folder")->required();
   app.add_option("--config", config_path, "model config (default: the checkpoint's metadata)");
   app.add_option("--split", splits, "splits to take frames from");

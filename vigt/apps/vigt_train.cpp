@@ -282,7 +282,7 @@ int main(int argc, char** argv) {
   double bucket_mb = 16;
   std::string fault, device_arg = "cpu";
   app.add_option("--config", config_path, "model + training config (configs/tiny.json)");
-  app.add_option("--data", data_spec, "synth:seed=S,scenes=N[,res=R][,family=F] or a folder of nuScenes-style frames");
+  app.add_option("--data", data_spec, "synth:seed=S,scenes=N[,res=R][,family=F][,images=rgb|depth] or a folder of nuScenes-style frames");
   app.add_option("--steps", steps, "optimizer steps (default: the config's train.steps)");
   app.add_option("--seed", seed, "seed of the initialisation and of every random draw");
   app.add_option("--out", out_dir, "run folder (config, metrics.jsonl, checkpoints, summary)");
