@@ -3,6 +3,7 @@
 // Names match "model.decoder.".
 #include <array>
 #include <memory>
+#include <mutex>
 #include <vector>
 
 #include "nn/layers.h"
@@ -25,7 +26,7 @@ class ImplicitDecoder : public nn::Module {
   // x_n indexes H, y_n indexes W) -> [B, N, F].
   static Tensor sample(const Tensor& bev, const Tensor& xy);
 
-  std::array<double, 3> roi_min, roi_max;  // held as float32 constants, not saved (official: non-persistent buffers)
+  const std::array<double, 3> roi_min, roi_max;  // held as float32 constants, not saved (official: non-persistent buffers)
   std::shared_ptr<nn::Linear> zq_projection, q_projection;      // no bias
   std::shared_ptr<nn::ResidualFullyConnected> dq_block;         // "dq_predictor.0"
   std::shared_ptr<nn::Linear> dq_head;                          // "dq_predictor.1", no bias, N(0, 0.01^2)
@@ -33,6 +34,19 @@ class ImplicitDecoder : public nn::Module {
   std::vector<std::shared_ptr<nn::Linear>> feature_projections;  // "occ_predictor.feature_projections.k"
   std::vector<std::shared_ptr<nn::ResidualFullyConnected>> residuals;  // "occ_predictor.residuals.k"
   std::shared_ptr<nn::Linear> occupancy;                        // "occ_predictor.occupancy"
+
+ private:
+  // roi_min and roi_max as [3] tensors of one dtype on one device, made once: a host->device copy
+  // from pageable memory waits for the device (CUDA syncs the stream before it), so making them per
+  // forward held the host back until the GPU had run everything before the decoder.
+  struct RoiConstants {
+    DType dtype;
+    Device device;
+    Tensor lo, hi;
+  };
+  const RoiConstants& roi_constants(DType dtype, Device device) const;
+  mutable std::mutex roi_cache_mutex_;
+  mutable std::vector<RoiConstants> roi_cache_;
 };
 
 }  // namespace vigt::model

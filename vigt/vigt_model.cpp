@@ -14,7 +14,7 @@ ViGT::ViGT(const ViGTConfig& c, uint64_t seed) : config(c) {
   decoder = register_module_at("model.decoder", std::make_shared<ImplicitDecoder>(c, gen));
   if (c.camera_slot_embedding) {  // drawn last, so every release parameter keeps its initial value
     camera_slot_embed = register_parameter("camera_slot_embed", empty({kMaxCameraSlots, c.cam2bev_input_channels}));
-    nn::init::trunc_normal_(camera_slot_embed, 0, 0.02, -2, 2, gen);
+    nn::init::trunc_normal_(camera_slot_embed, 0, c.camera_slot_embedding_init_std, -2, 2, gen);
   }
 }
 
@@ -92,13 +92,15 @@ Tensor ViGT::encode(const std::vector<CameraSet>& batch, EncodeTrace* trace) con
     if (camera_slot_embed.defined()) {
       if (int64_t(s.slots.size()) != C)
         throw std::invalid_argument("ViGT::encode: the camera-slot embedding needs a slot per camera (CameraSet::slots, data::rig_slots)");
-      std::vector<double> token_slot;
+      // Each camera's slot row repeated over its tokens, by views of the embedding: an index tensor
+      // would be a host->device copy, which waits for the GPU to finish the encoder.
+      std::vector<Tensor> rows;
       for (int64_t c = 0; c < C; ++c) {
         if (s.slots[c] < 0 || s.slots[c] >= kMaxCameraSlots)
           throw std::invalid_argument("ViGT::encode: camera slot " + std::to_string(s.slots[c]) + " outside [0, " + std::to_string(kMaxCameraSlots) + ")");
-        token_slot.insert(token_slot.end(), size_t(cam_tokens[0][c].size(0)), double(s.slots[c]));
+        rows.push_back(expand(narrow(camera_slot_embed, 0, s.slots[c], 1), {cam_tokens[0][c].size(0), camera_slot_embed.size(1)}));  // [L_c, E]
       }
-      Tensor slot_rows = index_select(camera_slot_embed, 0, on_device(from_vector(token_slot, {int64_t(token_slot.size())}, DType::i64), camera_slot_embed.device()));  // [sum L_c, E]
+      Tensor slot_rows = C == 1 ? rows[0] : concat(rows, 0);                        // [sum L_c, E]
       for (int64_t l = 0; l < n_layers; ++l) per_layer[l].back() = add(per_layer[l].back(), slot_rows);               // [sum L_c, E]
     }
     if (config.camera_token_queries) {
