@@ -100,9 +100,16 @@ double WarmupCosine::lr(int64_t step) const {
 }
 
 double grad_norm(const std::vector<Tensor>& params) {
-  double total = 0;  // in double: a sum of ~4e8 squares (paper config) in f32 would lose digits
+  // In double: a sum of ~4e8 squares (paper config) in f32 would lose digits. The GPU's gradients
+  // are summed in one call (one wait for the device, not one per parameter), in the same order.
+  double total = 0;
+  std::vector<Tensor> on_gpu;
   for (const Tensor& p : params)
-    if (p.grad().defined()) total += p.grad().device() == Device::cuda ? cuda::sum_of_squares(p.grad()) : cpu::sum_of_squares(p.grad());
+    if (p.grad().defined()) {
+      if (p.grad().device() == Device::cuda) on_gpu.push_back(p.grad());
+      else total += cpu::sum_of_squares(p.grad());
+    }
+  if (!on_gpu.empty()) total += cuda::sum_of_squares(on_gpu);
   return std::sqrt(total);
 }
 

@@ -158,6 +158,26 @@ __global__ void sum_partials(const double* partial, int64_t n, double* total) {
   if (threadIdx.x == 0) *total = s;
 }
 
+// One thread: *total = ((0 + v[0]) + v[1]) + ... in order, as the host would add them.
+__global__ void sum_in_order(const double* v, int64_t n, double* total) {
+  double s = 0;
+  for (int64_t i = 0; i < n; ++i) s += v[i];
+  *total = s;
+}
+
+constexpr int64_t kSquaresChunk = 16384;  // a fixed chunk size: the split, and so the bits, depend on n alone
+
+// Queues the sum of x^2 over the contiguous x into *result (device), using partial[0 .. blocks).
+void queue_sum_of_squares(const Tensor& c, double* partial, double* result) {
+  const int64_t blocks = (c.numel() + kSquaresChunk - 1) / kSquaresChunk;
+  VIGT_CUDA_DISPATCH_FLOATING(c.dtype(), "sum_of_squares", [&] {
+    squares_partial<scalar_t><<<unsigned(blocks), kBlock>>>(c.data<scalar_t>(), c.numel(), kSquaresChunk, partial);
+    detail::check_launch("squares_partial");
+  });
+  sum_partials<<<1, kBlock>>>(partial, blocks, result);
+  detail::check_launch("sum_partials");
+}
+
 }  // namespace
 
 void reduce(ReduceOp op, const Tensor& x, const std::vector<int64_t>& dims, const Tensor& out) {
@@ -219,24 +239,31 @@ void reduce(ReduceOp op, const Tensor& x, const std::vector<int64_t>& dims, cons
   });
 }
 
-double sum_of_squares(const Tensor& x) {
-  detail::require_cuda("sum_of_squares", {&x});
-  const Tensor c = contiguous_copy(x);
-  const int64_t n = c.numel();
-  if (n == 0) return 0.0;
-  // A fixed chunk size (not a fixed block count): the split, and so the bits, depend on n alone.
-  constexpr int64_t kChunk = 16384;
-  const int64_t blocks = (n + kChunk - 1) / kChunk;
-  Tensor partial = empty({blocks + 1}, DType::f64, Device::cuda);
-  double* pp = partial.data<double>();
-  VIGT_CUDA_DISPATCH_FLOATING(c.dtype(), "sum_of_squares", [&] {
-    squares_partial<scalar_t><<<unsigned(blocks), kBlock>>>(c.data<scalar_t>(), n, kChunk, pp);
-    detail::check_launch("squares_partial");
-  });
-  sum_partials<<<1, kBlock>>>(pp, blocks, pp + blocks);
-  detail::check_launch("sum_partials");
+double sum_of_squares(const Tensor& x) { return sum_of_squares(std::vector<Tensor>{x}); }
+
+double sum_of_squares(const std::vector<Tensor>& xs) {
+  std::vector<Tensor> inputs;  // contiguous, non-empty
+  int64_t partial_slots = 0;
+  for (const Tensor& x : xs) {
+    if (!x.defined() || x.numel() == 0) continue;
+    detail::require_cuda("sum_of_squares", {&x});
+    inputs.push_back(contiguous_copy(x));
+    partial_slots += (x.numel() + kSquaresChunk - 1) / kSquaresChunk;
+  }
+  if (inputs.empty()) return 0.0;
+  // One buffer: the chunks' partial sums, then each tensor's total, then the grand total.
+  const int64_t n = int64_t(inputs.size());
+  Tensor scratch = empty({partial_slots + n + 1}, DType::f64, Device::cuda);
+  double* partial = scratch.data<double>();
+  double* totals = partial + partial_slots;
+  for (int64_t i = 0; i < n; ++i) {
+    queue_sum_of_squares(inputs[i], partial, totals + i);
+    partial += (inputs[i].numel() + kSquaresChunk - 1) / kSquaresChunk;
+  }
+  sum_in_order<<<1, 1>>>(totals, n, totals + n);
+  detail::check_launch("sum_in_order");
   double total = 0;
-  VIGT_CUDA_CHECK(cudaMemcpy(&total, pp + blocks, sizeof(double), cudaMemcpyDeviceToHost));
+  VIGT_CUDA_CHECK(cudaMemcpy(&total, totals + n, sizeof(double), cudaMemcpyDeviceToHost));
   return total;
 }
 

@@ -21,4 +21,9 @@ void reduce(ReduceOp op, const Tensor& x, const std::vector<int64_t>& dims, cons
 // (gradient norms). Synchronises: the result comes back to the host.
 double sum_of_squares(const Tensor& x);
 
+// sum over i of sum_of_squares(xs[i]), the same bits as adding the per-tensor results on the host
+// in order from 0, with one synchronisation instead of one per tensor (the gradient norm of a few
+// hundred parameters). Undefined tensors count 0.
+double sum_of_squares(const std::vector<Tensor>& xs);
+
 }  // namespace vigt::cuda

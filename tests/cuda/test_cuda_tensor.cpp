@@ -135,3 +135,19 @@ TEST_CASE("cuda/sum_of_squares matches the CPU and repeats bit for bit") {
   CHECK(std::abs(a - ref) <= 1e-12 * ref);  // both accumulate f32 squares (exact in double) in double
   CHECK(cuda::sum_of_squares(view::transpose(xd, 0, 1)) == doctest::Approx(ref).epsilon(1e-12));
 }
+
+TEST_CASE("cuda/sum_of_squares of many tensors equals their per-tensor sums added in order") {
+  if (!have_gpu()) return;
+  Generator gen(6);
+  // Sizes around the 16384-element chunk, a strided view, an empty and an undefined tensor.
+  std::vector<Tensor> xs = {on_gpu(normal({16384}, 0, 1, DType::f32, gen)), on_gpu(normal({3, 16385}, 0, 3, DType::f32, gen)),
+                            Tensor(), on_gpu(normal({0}, 0, 1, DType::f32, gen)),
+                            view::transpose(on_gpu(normal({70, 900}, 0, 1, DType::f32, gen)), 0, 1),
+                            on_gpu(normal({5}, 0, 1, DType::f64, gen))};
+  double expected = 0;
+  for (const Tensor& x : xs)
+    if (x.defined()) expected += cuda::sum_of_squares(x);
+  CHECK(cuda::sum_of_squares(xs) == expected);  // bit for bit
+  CHECK(expected > 0);
+  CHECK(cuda::sum_of_squares(std::vector<Tensor>{}) == 0.0);
+}

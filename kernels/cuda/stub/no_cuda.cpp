@@ -61,6 +61,7 @@ void divide_(const Tensor&, double) { no_cuda("divide_"); }
 
 void reduce(ReduceOp, const Tensor&, const std::vector<int64_t>&, const Tensor&) { no_cuda("reduce"); }
 double sum_of_squares(const Tensor&) { no_cuda("sum_of_squares"); }
+double sum_of_squares(const std::vector<Tensor>&) { no_cuda("sum_of_squares"); }
 
 void softmax_forward(const Tensor&, int64_t, const Tensor&) { no_cuda("softmax"); }
 void log_softmax_forward(const Tensor&, int64_t, const Tensor&) { no_cuda("log_softmax"); }
