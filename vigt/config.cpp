@@ -83,6 +83,7 @@ ViGTConfig parse_config(const std::string& text, const std::string& source) {
   if (root.contains("image_short_side")) c.image_short_side = root["image_short_side"].get<int64_t>();
   if (root.contains("camera_token_queries")) c.camera_token_queries = root["camera_token_queries"].get<bool>();
   if (root.contains("camera_slot_embedding")) c.camera_slot_embedding = root["camera_slot_embedding"].get<bool>();
+  if (root.contains("camera_slot_embedding_init_std")) c.camera_slot_embedding_init_std = root["camera_slot_embedding_init_std"].get<double>();
   if (root.contains("vigt_hf_config")) {
     Reader r{root["vigt_hf_config"], source + ": vigt_hf_config", {}};
     r.ignore("backbone_model_name");
@@ -121,6 +122,7 @@ ViGTConfig parse_config(const std::string& text, const std::string& source) {
     r.get("interpolate_offset", b.interpolate_offset);
     r.get("ln_eps", b.ln_eps);
     r.get("conv_stem", b.conv_stem);
+    r.get("pos_embed_init_std", b.pos_embed_init_std);
     // Constructor arguments that this implementation fixes (checked in validate()).
     int64_t zero = 0;
     double zero_d = 0.0;
@@ -169,6 +171,8 @@ ViGTConfig ViGTConfig::from_json_text(const std::string& text, const std::string
 void ViGTConfig::validate(const std::string& source) const {
   auto fail = [&](const std::string& what) { throw std::runtime_error(source + ": " + what); };
   const BackboneConfig& b = backbone;
+  if (!(b.pos_embed_init_std > 0 && b.pos_embed_init_std < 10)) fail("backbone pos_embed_init_std must be in (0, 10)");
+  if (!(camera_slot_embedding_init_std > 0 && camera_slot_embedding_init_std < 10)) fail("camera_slot_embedding_init_std must be in (0, 10)");
   // Sizes first: the divisibility checks below must not divide by zero.
   for (const auto& [what, v] : {std::pair<const char*, int64_t>{"backbone img_size", b.img_size}, {"backbone patch_size", b.patch_size},
                                 {"backbone embed_dim", b.embed_dim}, {"backbone depth", b.depth}, {"backbone num_heads", b.num_heads},

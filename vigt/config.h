@@ -24,6 +24,10 @@ struct BackboneConfig {        // DINOv2 ViT
   // 1x1 convolution to embed_dim; patch_size must be 2^(entries), the stem's stride. Empty: the
   // release's patch_embed.proj.
   std::vector<int64_t> conv_stem;
+  // Not in the release (which loads pretrained weights): the standard deviation of pos_embed's
+  // initial draw (DINOv2: 0.02). From scratch, 0.02 leaves a token's position a few percent of its
+  // content, while the projectors' cross-attention must find each BEV cell's tokens by position.
+  double pos_embed_init_std = 0.02;
   int64_t pos_grid() const { return img_size / patch_size; }
 };
 
@@ -57,6 +61,7 @@ struct ViGTConfig {
   // Not in the release: a learned embedding per camera slot in rig order (domain.md 5.11), so a
   // small model need not infer each view's heading from content. Calibration-free: only the order.
   bool camera_slot_embedding = false;
+  double camera_slot_embedding_init_std = 0.02;  // of its initial draw; the tokens it is added to have unit scale
   std::string name = "paper";
 
   // Reads a config file (ours in configs/, or a fixture's config.json); unknown keys inside the

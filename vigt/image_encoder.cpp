@@ -46,7 +46,7 @@ Backbone::Backbone(const BackboneConfig& c, Generator& gen) : config(c) {
   cls_token = register_parameter("cls_token", empty({1, 1, E}), /*trainable=*/false);
   pos_embed = register_parameter("pos_embed", empty({1, 1 + M * M, E}));
   mask_token = register_parameter("mask_token", zeros({1, E}), /*trainable=*/false);
-  nn::init::trunc_normal_(pos_embed, 0, 0.02, -2, 2, gen);
+  nn::init::trunc_normal_(pos_embed, 0, c.pos_embed_init_std, -2, 2, gen);
   nn::init::normal_(cls_token, 0, 1e-6, gen);
   if (c.conv_stem.empty())
     patch_embed = register_module_at("patch_embed.proj", std::make_shared<nn::Conv2d>(3, E, c.patch_size, c.patch_size, 0, true, gen));

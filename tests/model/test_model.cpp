@@ -2,6 +2,8 @@
 // summary counts what it should, and batching with padding masks exactly the padded keys.
 #include <doctest/doctest.h>
 
+#include <algorithm>
+#include <cmath>
 #include <fstream>
 #include <map>
 #include <nlohmann/json.hpp>
@@ -125,6 +127,42 @@ TEST_CASE("model/camera-slot embedding: off keeps the release's keys; on, the sl
   CHECK(to_vector(plain.encode({s01})) == to_vector(plain.encode({s02})));  // the plain model ignores slots
   CameraSet bad{{a, b}, 0, {0, ViGT::kMaxCameraSlots}};
   CHECK_THROWS_WITH_AS(slotted.encode({bad}), doctest::Contains("outside"), std::invalid_argument);
+}
+
+TEST_CASE("model/camera-slot embedding: gradients reach exactly the slots in use; init scales are settable") {
+  ViGTConfig cfg = ViGTConfig::from_file(config_path("micro"));
+  cfg.camera_slot_embedding = true;
+  ViGT m(cfg, 4);
+  Generator gen(3);
+  Tensor a = normal({3, 28, 56}, 0, 1, DType::f32, gen), b = normal({3, 28, 56}, 0, 1, DType::f32, gen);
+  backward(sum(m.encode({CameraSet{{a, b}, 0, {0, 2}}})));
+  const Tensor g = m.camera_slot_embed.grad();
+  REQUIRE(g.defined());
+  for (int64_t slot = 0; slot < ViGT::kMaxCameraSlots; ++slot) {
+    const std::vector<double> row = to_vector(select(g, 0, slot));
+    const bool used = slot == 0 || slot == 2, any = std::any_of(row.begin(), row.end(), [](double v) { return v != 0; });
+    CHECK_MESSAGE(any == used, "slot " << slot);
+  }
+  // The initial draws' scales: 0.02 by default (DINOv2's pos_embed), settable for from-scratch runs.
+  auto std_of = [](const Tensor& t) {
+    const std::vector<double> v = to_vector(t);
+    double s2 = 0;
+    for (double x : v) s2 += x * x;
+    return std::sqrt(s2 / double(v.size()));
+  };
+  CHECK(std_of(m.camera_slot_embed) == doctest::Approx(0.02).epsilon(0.15));
+  CHECK(std_of(m.cam_encoder->backbone->pos_embed) == doctest::Approx(0.02).epsilon(0.15));
+  cfg.camera_slot_embedding_init_std = 1.0;
+  cfg.backbone.pos_embed_init_std = 0.5;
+  ViGT wide(cfg, 4);
+  CHECK(std_of(wide.camera_slot_embed) == doctest::Approx(0.88).epsilon(0.1));  // truncated at +-2 sigma: 0.88
+  CHECK(std_of(wide.cam_encoder->backbone->pos_embed) == doctest::Approx(0.5).epsilon(0.15));
+  const ViGTConfig parsed = ViGTConfig::from_json_text(
+      "{\"camera_slot_embedding_init_std\": 0.7, \"backbone_constructor\": {\"pos_embed_init_std\": 0.3}}", "e.json");
+  CHECK(parsed.camera_slot_embedding_init_std == 0.7);
+  CHECK(parsed.backbone.pos_embed_init_std == 0.3);
+  cfg.backbone.pos_embed_init_std = 0;
+  CHECK_THROWS_WITH_AS(cfg.validate("f.json"), doctest::Contains("f.json: backbone pos_embed_init_std must be in (0, 10)"), std::runtime_error);
 }
 
 TEST_CASE("model/the resampled position embedding is cached per grid size, only outside training, and follows the weights") {
