@@ -1,7 +1,5 @@
 #include "vigt/implicit_decoder.h"
 
-#include <stdexcept>
-
 #include "autograd/ops/ops.h"
 #include "nn/init.h"
 
@@ -30,8 +28,6 @@ const ImplicitDecoder::RoiConstants& ImplicitDecoder::roi_constants(DType dtype,
   Tensor lo = from_vector({roi_min[0], roi_min[1], roi_min[2]}, {3}, dtype);
   Tensor hi = from_vector({roi_max[0], roi_max[1], roi_max[2]}, {3}, dtype);
   if (dtype == DType::f64) { lo = cast(cast(lo, DType::f32), DType::f64); hi = cast(cast(hi, DType::f32), DType::f64); }
-  roi_cache_.reserve(8);  // entries are returned by reference: never reallocate under a caller
-  if (roi_cache_.size() == roi_cache_.capacity()) throw std::logic_error("ImplicitDecoder: more than 8 ROI constant variants");
   roi_cache_.push_back({dtype, device, on_device(lo, device), on_device(hi, device)});
   return roi_cache_.back();
 }

@@ -2,6 +2,7 @@
 // The implicit decoder (vigt-reference.md 2.6): BEV features + 3-D query points -> occupancy logits.
 // Names match "model.decoder.".
 #include <array>
+#include <deque>
 #include <memory>
 #include <mutex>
 #include <vector>
@@ -46,7 +47,7 @@ class ImplicitDecoder : public nn::Module {
   };
   const RoiConstants& roi_constants(DType dtype, Device device) const;
   mutable std::mutex roi_cache_mutex_;
-  mutable std::vector<RoiConstants> roi_cache_;
+  mutable std::deque<RoiConstants> roi_cache_;  // a deque: entries are returned by reference and stay put
 };
 
 }  // namespace vigt::model
