@@ -87,3 +87,19 @@ TEST_CASE("loader/bad data specs are explained") {
   CHECK_THROWS_WITH_AS(open_source("synth:seed=1,family=kitti"), doctest::Contains("bad or unknown setting 'family=kitti'"), std::invalid_argument);
   CHECK_THROWS_WITH_AS(open_source("/no/such/folder"), doctest::Contains("/no/such/folder: no such folder"), std::runtime_error);
 }
+
+TEST_CASE("loader/the synthetic frame cache returns the frames a fresh render gives, within its budget") {
+  auto cached = open_source("synth:seed=2,scenes=4"), fresh = open_source("synth:seed=2,scenes=4,cache=0");
+  for (int pass = 0; pass < 2; ++pass)
+    for (int64_t i = 0; i < 4; ++i) {
+      const data::Frame a = cached->frame(i), b = fresh->frame(i);
+      CHECK(to_vector(a.points) == to_vector(b.points));
+      CHECK(to_vector(a.ray_origins) == to_vector(b.ray_origins));
+      REQUIRE(a.cameras.size() == b.cameras.size());
+      for (size_t c = 0; c < a.cameras.size(); ++c) CHECK(to_vector(a.cameras[c].image) == to_vector(b.cameras[c].image));
+    }
+  // The cache hands out the kept frame itself (the same storage); cache=0 renders again.
+  CHECK(cached->frame(1).points.raw_data() == cached->frame(1).points.raw_data());
+  CHECK(fresh->frame(1).points.raw_data() != fresh->frame(1).points.raw_data());
+  CHECK_THROWS_WITH_AS(open_source("synth:seed=1,cache=-1"), doctest::Contains("cache must be >= 0"), std::invalid_argument);
+}

@@ -4,9 +4,11 @@
 #include <filesystem>
 #include <fstream>
 #include <map>
+#include <mutex>
 #include <nlohmann/json.hpp>
 #include <omp.h>
 #include <stdexcept>
+#include <unordered_map>
 
 #include "autograd/ops/ops.h"
 #include "data/preprocess.h"
@@ -34,10 +36,18 @@ uint64_t mix(uint64_t a, uint64_t b) {
   return x ^ (x >> 31);
 }
 
+int64_t frame_bytes(const data::Frame& f) {
+  int64_t bytes = 0;
+  for (const data::CameraView& c : f.cameras) bytes += c.image.defined() ? c.image.numel() * int64_t(c.image.element_size()) : 0;
+  for (const Tensor* t : {&f.points, &f.intensity, &f.ring, &f.ray_origins})
+    if (t->defined()) bytes += t->numel() * int64_t(t->element_size());
+  return bytes;
+}
+
 class SynthSource final : public FrameSource {
  public:
-  SynthSource(uint64_t seed, int64_t scenes, synth::SynthConfig config, std::string family)
-      : seed_(seed), scenes_(scenes), config_(config), family_(std::move(family)) {
+  SynthSource(uint64_t seed, int64_t scenes, synth::SynthConfig config, std::string family, int64_t cache_bytes)
+      : seed_(seed), scenes_(scenes), config_(config), family_(std::move(family)), cache_budget_(cache_bytes) {
     config_.ground_truth = synth::SynthConfig::GroundTruth::never;  // training needs LiDAR, not voxels
   }
   int64_t size() const override { return scenes_; }
@@ -46,13 +56,31 @@ class SynthSource final : public FrameSource {
     if (!family_.empty() && s.family != family_) s.split = "excluded";  // family=F: the other families' scenes are in no split
     return s;
   }
-  data::Frame frame(int64_t i) const override { return synth::generate_sample(seed_, i, config_).frame; }
+  // A frame is a pure function of (seed, index), so the rendered frames are kept (up to the byte
+  // budget, first come first kept) instead of rendered again on every visit: 3000 steps over 456 scenes
+  // visit each ~7 times, and a render (~50 ms) on the loader thread takes a core from the step.
+  // Tensors are shared, never written: make_sample only reads the frame.
+  data::Frame frame(int64_t i) const override {
+    {
+      std::lock_guard<std::mutex> lock(cache_mutex_);
+      if (auto it = cache_.find(i); it != cache_.end()) return it->second;
+    }
+    data::Frame f = synth::generate_sample(seed_, i, config_).frame;  // rendered outside the lock
+    std::lock_guard<std::mutex> lock(cache_mutex_);
+    const int64_t bytes = frame_bytes(f);
+    if (cache_used_ + bytes <= cache_budget_ && cache_.emplace(i, f).second) cache_used_ += bytes;
+    return f;
+  }
 
  private:
   uint64_t seed_;
   int64_t scenes_;
   synth::SynthConfig config_;
   std::string family_;
+  int64_t cache_budget_;
+  mutable std::mutex cache_mutex_;
+  mutable std::unordered_map<int64_t, data::Frame> cache_;
+  mutable int64_t cache_used_ = 0;
 };
 
 class FolderSource final : public FrameSource {
@@ -108,15 +136,17 @@ SynthSpec parse_synth_spec(const std::string& spec) {
       if (key == "seed") out.seed = std::stoull(value);
       else if (key == "scenes") out.scenes = std::stoll(value);
       else if (key == "res") out.config.image_short_side = std::stoi(value);
+      else if (key == "cache") out.cache_mb = std::stoll(value);
       else if (key == "family") out.family = synth::family_name(synth::family_from_name(value));
       else if (key == "images" && (value == "rgb" || value == "depth"))
         out.config.image_content = value == "depth" ? synth::SynthConfig::ImageContent::depth : synth::SynthConfig::ImageContent::rgb;
       else throw std::invalid_argument("unknown key");
     } catch (const std::exception&) {
-      throw std::invalid_argument("--data " + spec + ": bad or unknown setting '" + item + "' (keys: seed, scenes, res, family, images=rgb|depth)");
+      throw std::invalid_argument("--data " + spec + ": bad or unknown setting '" + item + "' (keys: seed, scenes, res, family, images=rgb|depth, cache=MB)");
     }
   }
   if (out.scenes < 1) throw std::invalid_argument("--data " + spec + ": scenes must be >= 1");
+  if (out.cache_mb < 0) throw std::invalid_argument("--data " + spec + ": cache must be >= 0 (MB; 0 = render every visit)");
   out.config.validate();
   return out;
 }
@@ -124,7 +154,7 @@ SynthSpec parse_synth_spec(const std::string& spec) {
 std::unique_ptr<FrameSource> open_source(const std::string& spec) {
   if (spec.rfind("synth:", 0) == 0) {
     SynthSpec s = parse_synth_spec(spec);
-    return std::make_unique<SynthSource>(s.seed, s.scenes, s.config, s.family);
+    return std::make_unique<SynthSource>(s.seed, s.scenes, s.config, s.family, s.cache_mb << 20);
   }
   if (!fs::exists(spec)) throw std::runtime_error("--data " + spec + ": no such folder (use a folder of frames or synth:seed=S,scenes=N)");
   return std::make_unique<FolderSource>(spec);

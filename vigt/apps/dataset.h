@@ -34,17 +34,18 @@ class FrameSource {
   std::vector<int64_t> indices(const std::string& split) const;
 };
 
-// "synth:seed=S,scenes=N[,res=R][,family=F]" (family: only that rig family's scenes are in a split) or
+// "synth:seed=S,scenes=N[,res=R][,family=F][,cache=MB]" (family: only that rig family's scenes are in a split) or
 // a folder; throws naming the spec when it is neither.
 std::unique_ptr<FrameSource> open_source(const std::string& spec);
 
-// "synth:seed=S,scenes=N[,res=R][,family=F][,images=rgb|depth]" parsed (training and evaluation
-// read the same spec). Throws std::invalid_argument naming the bad setting and the keys.
+// "synth:seed=S,scenes=N[,res=R][,family=F][,images=rgb|depth][,cache=MB]" parsed (training and
+// evaluation read the same spec). Throws std::invalid_argument naming the bad setting and the keys.
 struct SynthSpec {
   uint64_t seed = 0;
   int64_t scenes = 64;
   synth::SynthConfig config;
-  std::string family;  // empty: every family; else only its scenes are in a split
+  std::string family;     // empty: every family; else only its scenes are in a split
+  int64_t cache_mb = 1024;  // rendered frames kept in memory up to this size (0: render every visit)
 };
 SynthSpec parse_synth_spec(const std::string& spec);
 
