@@ -88,25 +88,56 @@ bool use_direct(const GemmArgs<float>& g) {
   return g.n <= 64 || (g.m * g.k <= 64 * 1024 && g.n <= 1024);
 }
 
+// Columns [j0, j1) of the product as a product of its own (B, C and the bias start at column j0).
+GemmArgs<float> column_range(const GemmArgs<float>& g, int64_t j0, int64_t j1) {
+  GemmArgs<float> sub = g;
+  sub.n = j1 - j0;
+  sub.b = g.b + j0 * g.cs_b;
+  sub.c = g.c + j0;
+  sub.bias = g.bias ? g.bias + j0 : nullptr;
+  return sub;
+}
+
+// B stored n x k is packed (small here: k <= 512) instead of gathered in the kernel; null when B is
+// read in place. The panels live in the calling thread's scratch.
+const float* pack_b_for_direct(const GemmArgs<float>& g) {
+  if (g.cs_b == 1) return nullptr;
+  const int64_t strips = (g.n + 31) / 32;
+  float* panels = static_cast<float*>(gemm_detail::thread_scratch(
+      gemm_detail::Scratch::b_transposed, sizeof(float) * size_t(strips * 32 * g.k + gemm_detail::kPackSlack)));
+  for (int64_t s = 0; s < strips; ++s)
+    gemm_detail::sgemm_pack_b_avx512(g, s * 32, std::min<int64_t>(32, g.n - s * 32), 0, g.k, panels + s * 32 * g.k);
+  return panels;
+}
+
 void sgemm_direct(const GemmArgs<float>& g, int threads) {
-  const float* b_panels = nullptr;
-  if (g.cs_b != 1) {  // B stored n x k: pack it (small here: k <= 512) instead of gathering in the kernel
-    const int64_t strips = (g.n + 31) / 32;
-    float* panels = static_cast<float*>(gemm_detail::thread_scratch(
-        gemm_detail::Scratch::b_transposed, sizeof(float) * size_t(strips * 32 * g.k + gemm_detail::kPackSlack)));
-    for (int64_t s = 0; s < strips; ++s)
-      gemm_detail::sgemm_pack_b_avx512(g, s * 32, std::min<int64_t>(32, g.n - s * 32), 0, g.k, panels + s * 32 * g.k);
-    b_panels = panels;
-  }
-  const int64_t tiles = (g.m + 11) / 12;
-  if (threads <= 1 || tiles < 2) {
-    gemm_detail::sgemm_direct_avx512(g, 0, g.m, b_panels);
+  const int64_t row_tiles = (g.m + 11) / 12, strips = (g.n + 31) / 32;
+  if (threads <= 1 || (row_tiles < 2 && strips < 2)) {
+    gemm_detail::sgemm_direct_avx512(g, 0, g.m, pack_b_for_direct(g));
     return;
   }
+  // A B that must be packed, or too few row tiles to share: the threads split the column strips and
+  // each packs only the panels it reads. Splitting the rows would pack all of B on one thread first
+  // (a Linear's transposed weight): at 21 x 576 x 192 that serial pack made 2 threads slower than 1.
+  // Strips start at multiples of 32 and rows at multiples of 12 either way, so every element is the
+  // same FMA chain at any thread count.
+  if (strips >= 2 && (g.cs_b != 1 || row_tiles < 2 * threads)) {
+#pragma omp parallel num_threads(threads)
+    {
+      const int rank = omp_get_thread_num(), team = omp_get_num_threads();
+      const int64_t s0 = strips * rank / team, s1 = strips * (rank + 1) / team;
+      if (s1 > s0) {
+        const GemmArgs<float> sub = column_range(g, s0 * 32, std::min(g.n, s1 * 32));
+        gemm_detail::sgemm_direct_avx512(sub, 0, sub.m, pack_b_for_direct(sub));
+      }
+    }
+    return;
+  }
+  const float* b_panels = pack_b_for_direct(g);
 #pragma omp parallel num_threads(threads)
   {
     const int rank = omp_get_thread_num(), team = omp_get_num_threads();
-    const int64_t t0 = tiles * rank / team, t1 = tiles * (rank + 1) / team;
+    const int64_t t0 = row_tiles * rank / team, t1 = row_tiles * (rank + 1) / team;
     if (t1 > t0) gemm_detail::sgemm_direct_avx512(g, t0 * 12, std::min(g.m, t1 * 12), b_panels);
   }
 }

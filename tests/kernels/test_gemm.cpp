@@ -242,7 +242,8 @@ TEST_CASE("gemm/sgemm bitwise identical on 1 and 2 threads") {
   // thread count. Shapes take each path: packed split over M, packed split over N, no-pack, batched.
   const int saved = omp_get_max_threads();
   std::mt19937 rng(11);
-  const std::vector<Shape3> shapes = {{300, 500, 600}, {24, 3000, 300}, {2000, 64, 64}, {216, 216, 64}};
+  // {21, 576, 192} and {64, 200, 192}: no-pack, split over column strips (few row tiles / a packed B).
+  const std::vector<Shape3> shapes = {{300, 500, 600}, {24, 3000, 300}, {2000, 64, 64}, {216, 216, 64}, {21, 576, 192}, {64, 200, 192}};
   for (Isa isa : available_isas())
     for (GemmVariant v : {GemmVariant::packed, GemmVariant::simd, GemmVariant::best})
       for (Trans ta : kTrans)
@@ -446,13 +447,19 @@ TEST_CASE("gemm/sgemm_bias exact, all variants x ISAs x transposes, small blocks
               if (!err.empty()) FAIL_CHECK(err);
             }
   }
-  // Real block sizes: the no-pack path (216 x 216 x 64, 65 x 40 x 64) and the packed one (300 x 200 x 1100: two K blocks).
-  for (Shape3 s : {Shape3{216, 216, 64}, Shape3{65, 40, 64}, Shape3{300, 200, 1100}})
-    for (Isa isa : available_isas())
-      for (Trans tb : kTrans) {
-        const std::string err = exact_sgemm_bias(GemmVariant::best, isa, Trans::no, tb, s, 1.0f, 0.0f, rng);
-        if (!err.empty()) FAIL_CHECK(err);
-      }
+  // Real block sizes: the no-pack path (216 x 216 x 64, 65 x 40 x 64; 21 x 576 x 192 split over column
+  // strips on 2 threads, each with its part of the bias) and the packed one (300 x 200 x 1100: two K blocks).
+  const int saved = omp_get_max_threads();
+  for (int threads : {1, 2}) {
+    omp_set_num_threads(threads);
+    for (Shape3 s : {Shape3{216, 216, 64}, Shape3{65, 40, 64}, Shape3{21, 576, 192}, Shape3{300, 200, 1100}})
+      for (Isa isa : available_isas())
+        for (Trans tb : kTrans) {
+          const std::string err = exact_sgemm_bias(GemmVariant::best, isa, Trans::no, tb, s, 1.0f, 0.0f, rng);
+          if (!err.empty()) FAIL_CHECK(err << " on " << threads << " threads");
+        }
+  }
+  omp_set_num_threads(saved);
 }
 
 TEST_CASE("gemm/sgemm_bias is bitwise the bias copied into C then beta = 1, and dgemm_bias is exact") {
