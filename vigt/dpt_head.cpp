@@ -79,13 +79,10 @@ Tensor DptHead::resize_level_tokens(const Tensor& tokens) const {
 }
 
 Tensor DptHead::scaled_uv_embedding(int64_t channels, int64_t h, int64_t w, Device device) const {
-  std::lock_guard<std::mutex> lock(uv_cache_mutex_);
-  for (const UvCache& c : uv_cache_)
-    if (c.channels == channels && c.h == h && c.w == w && c.device == device) return c.value;
-  const double aspect = double(config.dpt_output_shape[1]) / double(config.dpt_output_shape[0]);
-  NoGradGuard constant;  // a training forward must not record (or backpropagate into) a cached constant
-  uv_cache_.push_back({channels, h, w, device, sincos_uv_embedding(channels, h, w, aspect, device) * 0.1});
-  return uv_cache_.back().value;
+  return uv_embeddings_.get({channels, h, w, device}, [&] {
+    const double aspect = double(config.dpt_output_shape[1]) / double(config.dpt_output_shape[0]);
+    return sincos_uv_embedding(channels, h, w, aspect, device) * 0.1;
+  });
 }
 
 Tensor DptHead::forward(const std::vector<Tensor>& bev_tokens) const {

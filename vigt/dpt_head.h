@@ -2,9 +2,10 @@
 // The DPT head as released (vigt-reference.md 2.5): four BEV token maps -> one BEV feature map.
 // Names match "model.encoder.latent_decoder.dpt.".
 #include <memory>
-#include <mutex>
+#include <tuple>
 #include <vector>
 
+#include "nn/constant_cache.h"
 #include "nn/layers.h"
 #include "vigt/config.h"
 
@@ -56,13 +57,8 @@ class DptHead : public nn::Module {
   std::shared_ptr<nn::Conv2d> output_conv1;
 
  private:
-  struct UvCache {
-    int64_t channels, h, w;
-    Device device;
-    Tensor value;
-  };
-  mutable std::mutex uv_cache_mutex_;
-  mutable std::vector<UvCache> uv_cache_;  // five entries per device at most: the four levels and the output
+  // (channels, h, w, device): five entries per device at most, the four levels and the output.
+  nn::ConstantCache<std::tuple<int64_t, int64_t, int64_t, Device>, Tensor> uv_embeddings_;
 };
 
 }  // namespace vigt::model

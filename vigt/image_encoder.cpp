@@ -79,17 +79,8 @@ Tensor Backbone::embed_patches(const Tensor& images) const {
 
 Tensor Backbone::interpolate_pos_encoding(int64_t h0, int64_t w0) const {
   if (autograd::grad_enabled() && pos_embed.requires_grad()) return resample_pos_encoding(h0, w0);  // training: part of the graph
-  std::lock_guard<std::mutex> lock(pos_cache_mutex_);
-  for (PosCache& c : pos_cache_)
-    if (c.h0 == h0 && c.w0 == w0) {
-      if (c.data != pos_embed.raw_data() || c.version != pos_embed.version()) {
-        c.value = resample_pos_encoding(h0, w0);
-        c.data = pos_embed.raw_data(), c.version = pos_embed.version();
-      }
-      return c.value;
-    }
-  pos_cache_.push_back({h0, w0, pos_embed.raw_data(), pos_embed.version(), resample_pos_encoding(h0, w0)});
-  return pos_cache_.back().value;
+  return resampled_pos_.get({h0, w0}, [&] { return resample_pos_encoding(h0, w0); },
+                           {pos_embed.raw_data(), pos_embed.version()});
 }
 
 Tensor Backbone::resample_pos_encoding(int64_t h0, int64_t w0) const {

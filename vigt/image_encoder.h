@@ -2,9 +2,11 @@
 // The image encoder: a DINOv2 ViT/14 (MoGe's copy) with ViGT's two learned CLS tokens.
 // Names match the official state dict under "model.encoder.cam_encoder." (vigt-reference.md 2.2).
 #include <memory>
-#include <mutex>
+#include <tuple>
+#include <utility>
 #include <vector>
 
+#include "nn/constant_cache.h"
 #include "nn/layers.h"
 #include "vigt/config.h"
 
@@ -61,14 +63,8 @@ class Backbone : public nn::Module {
 
  private:
   Tensor resample_pos_encoding(int64_t h0, int64_t w0) const;
-  struct PosCache {
-    int64_t h0 = -1, w0 = -1;
-    const void* data = nullptr;  // pos_embed's storage and version when `value` was made
-    uint64_t version = 0;
-    Tensor value;
-  };
-  mutable std::mutex pos_cache_mutex_;
-  mutable std::vector<PosCache> pos_cache_;  // one entry per grid size seen (a handful: one per camera size)
+  // Per grid (h0, w0), stamped with pos_embed's storage and version when the value was made.
+  nn::ConstantCache<std::tuple<int64_t, int64_t>, Tensor, std::pair<const void*, uint64_t>> resampled_pos_;
 };
 
 struct CameraTaps {

@@ -20,22 +20,18 @@ ImplicitDecoder::ImplicitDecoder(const ViGTConfig& c, Generator& gen) : roi_min(
   occupancy = register_module_at("occ_predictor.occupancy", std::make_shared<nn::Linear>(Wd, 1, true, gen));
 }
 
-const ImplicitDecoder::RoiConstants& ImplicitDecoder::roi_constants(DType dtype, Device device) const {
-  std::lock_guard<std::mutex> lock(roi_cache_mutex_);
-  for (const RoiConstants& r : roi_cache_)
-    if (r.dtype == dtype && r.device == device) return r;
-  // float32 ROI constants (in f64 too), as the official buffers.
-  Tensor lo = from_vector({roi_min[0], roi_min[1], roi_min[2]}, {3}, dtype);
-  Tensor hi = from_vector({roi_max[0], roi_max[1], roi_max[2]}, {3}, dtype);
-  if (dtype == DType::f64) { lo = cast(cast(lo, DType::f32), DType::f64); hi = cast(cast(hi, DType::f32), DType::f64); }
-  roi_cache_.push_back({dtype, device, on_device(lo, device), on_device(hi, device)});
-  return roi_cache_.back();
-}
-
 Tensor ImplicitDecoder::normalize_queries(const Tensor& queries) const {
+  const DType dtype = queries.dtype();
+  const Device device = queries.device();
+  const auto [lo, hi] = roi_constants_.get({dtype, device}, [&] {
+    // float32 ROI constants (in f64 too), as the official buffers.
+    Tensor l = from_vector({roi_min[0], roi_min[1], roi_min[2]}, {3}, dtype);
+    Tensor h = from_vector({roi_max[0], roi_max[1], roi_max[2]}, {3}, dtype);
+    if (dtype == DType::f64) { l = cast(cast(l, DType::f32), DType::f64); h = cast(cast(h, DType::f32), DType::f64); }
+    return std::pair{on_device(l, device), on_device(h, device)};
+  });
   // The difference is computed in the queries' dtype (5.4f - -1.0f in float32), as the official code.
-  const RoiConstants& roi = roi_constants(queries.dtype(), queries.device());
-  return clamp((queries - roi.lo) / (roi.hi - roi.lo), 0.0, 1.0);                      // [B, N, 3]
+  return clamp((queries - lo) / (hi - lo), 0.0, 1.0);                                   // [B, N, 3]
 }
 
 Tensor ImplicitDecoder::sample(const Tensor& bev, const Tensor& xy) {

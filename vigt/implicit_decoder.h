@@ -2,11 +2,12 @@
 // The implicit decoder (vigt-reference.md 2.6): BEV features + 3-D query points -> occupancy logits.
 // Names match "model.decoder.".
 #include <array>
-#include <deque>
 #include <memory>
-#include <mutex>
+#include <tuple>
+#include <utility>
 #include <vector>
 
+#include "nn/constant_cache.h"
 #include "nn/layers.h"
 #include "vigt/config.h"
 
@@ -40,14 +41,7 @@ class ImplicitDecoder : public nn::Module {
   // roi_min and roi_max as [3] tensors of one dtype on one device, made once: a host->device copy
   // from pageable memory waits for the device (CUDA syncs the stream before it), so making them per
   // forward held the host back until the GPU had run everything before the decoder.
-  struct RoiConstants {
-    DType dtype;
-    Device device;
-    Tensor lo, hi;
-  };
-  const RoiConstants& roi_constants(DType dtype, Device device) const;
-  mutable std::mutex roi_cache_mutex_;
-  mutable std::deque<RoiConstants> roi_cache_;  // a deque: entries are returned by reference and stay put
+  nn::ConstantCache<std::tuple<DType, Device>, std::pair<Tensor, Tensor>> roi_constants_;  // (lo, hi) [3] each
 };
 
 }  // namespace vigt::model
