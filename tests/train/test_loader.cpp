@@ -5,6 +5,8 @@
 #include <algorithm>
 #include <map>
 
+#include "data/frame.h"
+#include "tests/shared_path.h"
 #include "vigt/apps/dataset.h"
 
 using namespace vigt;
@@ -102,4 +104,14 @@ TEST_CASE("loader/the synthetic frame cache returns the frames a fresh render gi
   CHECK(cached->frame(1).points.raw_data() == cached->frame(1).points.raw_data());
   CHECK(fresh->frame(1).points.raw_data() != fresh->frame(1).points.raw_data());
   CHECK_THROWS_WITH_AS(open_source("synth:seed=1,cache=-1"), doctest::Contains("cache must be >= 0"), std::invalid_argument);
+}
+
+TEST_CASE("loader/a folder source keeps its frames: a revisit reads no files") {
+  const auto dir = test::shared_path("data/nuscenes-sample");
+  auto source = open_source(dir.string());
+  const data::Frame first = source->frame(0), again = source->frame(0), fresh = data::load_frame(dir);
+  CHECK(again.points.raw_data() == first.points.raw_data());  // the kept frame itself
+  CHECK(to_vector(first.points) == to_vector(fresh.points));
+  REQUIRE(first.cameras.size() == fresh.cameras.size());
+  for (size_t c = 0; c < first.cameras.size(); ++c) CHECK(to_vector(first.cameras[c].image) == to_vector(fresh.cameras[c].image));
 }

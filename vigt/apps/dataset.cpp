@@ -44,10 +44,38 @@ int64_t frame_bytes(const data::Frame& f) {
   return bytes;
 }
 
+// A frame is a pure function of its index (a render of (seed, index), or the files of a folder), so
+// frames are kept, up to a byte budget, first come first kept, instead of made again on every visit:
+// 3000 steps over 456 synthetic scenes visit each ~7 times, the overfit run visits one real frame 10000
+// times, and a render (~50 ms) or six JPEG decodes on the loader thread take a core from the step.
+// Tensors are shared, never written: make_sample only reads the frame.
+class FrameCache {
+ public:
+  explicit FrameCache(int64_t budget_bytes) : budget_(budget_bytes) {}
+  template <typename Make>
+  data::Frame get(int64_t index, Make&& make) const {
+    {
+      std::lock_guard<std::mutex> lock(mutex_);
+      if (auto it = frames_.find(index); it != frames_.end()) return it->second;
+    }
+    data::Frame f = make();  // made outside the lock: loader workers make different frames at once
+    std::lock_guard<std::mutex> lock(mutex_);
+    const int64_t bytes = frame_bytes(f);
+    if (used_ + bytes <= budget_ && frames_.emplace(index, f).second) used_ += bytes;
+    return f;
+  }
+
+ private:
+  int64_t budget_;
+  mutable std::mutex mutex_;
+  mutable std::unordered_map<int64_t, data::Frame> frames_;
+  mutable int64_t used_ = 0;
+};
+
 class SynthSource final : public FrameSource {
  public:
   SynthSource(uint64_t seed, int64_t scenes, synth::SynthConfig config, std::string family, int64_t cache_bytes)
-      : seed_(seed), scenes_(scenes), config_(config), family_(std::move(family)), cache_budget_(cache_bytes) {
+      : seed_(seed), scenes_(scenes), config_(config), family_(std::move(family)), cache_(cache_bytes) {
     config_.ground_truth = synth::SynthConfig::GroundTruth::never;  // training needs LiDAR, not voxels
   }
   int64_t size() const override { return scenes_; }
@@ -56,20 +84,8 @@ class SynthSource final : public FrameSource {
     if (!family_.empty() && s.family != family_) s.split = "excluded";  // family=F: the other families' scenes are in no split
     return s;
   }
-  // A frame is a pure function of (seed, index), so the rendered frames are kept (up to the byte
-  // budget, first come first kept) instead of rendered again on every visit: 3000 steps over 456 scenes
-  // visit each ~7 times, and a render (~50 ms) on the loader thread takes a core from the step.
-  // Tensors are shared, never written: make_sample only reads the frame.
   data::Frame frame(int64_t i) const override {
-    {
-      std::lock_guard<std::mutex> lock(cache_mutex_);
-      if (auto it = cache_.find(i); it != cache_.end()) return it->second;
-    }
-    data::Frame f = synth::generate_sample(seed_, i, config_).frame;  // rendered outside the lock
-    std::lock_guard<std::mutex> lock(cache_mutex_);
-    const int64_t bytes = frame_bytes(f);
-    if (cache_used_ + bytes <= cache_budget_ && cache_.emplace(i, f).second) cache_used_ += bytes;
-    return f;
+    return cache_.get(i, [&] { return synth::generate_sample(seed_, i, config_).frame; });
   }
 
  private:
@@ -77,15 +93,12 @@ class SynthSource final : public FrameSource {
   int64_t scenes_;
   synth::SynthConfig config_;
   std::string family_;
-  int64_t cache_budget_;
-  mutable std::mutex cache_mutex_;
-  mutable std::unordered_map<int64_t, data::Frame> cache_;
-  mutable int64_t cache_used_ = 0;
+  FrameCache cache_;
 };
 
 class FolderSource final : public FrameSource {
  public:
-  explicit FolderSource(const fs::path& root) {
+  explicit FolderSource(const fs::path& root) : cache_(kFrameCacheMb << 20) {
     if (fs::exists(root / "calib.json")) {
       dirs_.push_back(root);
       infos_.push_back({root.filename().string(), "folder", "train"});
@@ -111,11 +124,14 @@ class FolderSource final : public FrameSource {
   }
   int64_t size() const override { return int64_t(dirs_.size()); }
   SampleInfo info(int64_t i) const override { return infos_.at(size_t(i)); }
-  data::Frame frame(int64_t i) const override { return data::load_frame(dirs_.at(size_t(i))); }
+  data::Frame frame(int64_t i) const override {
+    return cache_.get(i, [&] { return data::load_frame(dirs_.at(size_t(i))); });
+  }
 
  private:
   std::vector<fs::path> dirs_;
   std::vector<SampleInfo> infos_;
+  FrameCache cache_;
 };
 
 }  // namespace

@@ -40,12 +40,16 @@ std::unique_ptr<FrameSource> open_source(const std::string& spec);
 
 // "synth:seed=S,scenes=N[,res=R][,family=F][,images=rgb|depth][,cache=MB]" parsed (training and
 // evaluation read the same spec). Throws std::invalid_argument naming the bad setting and the keys.
+// Frames a source keeps in memory by default (synth: `cache=MB` sets it; about 0.6 MB a synthetic frame
+// at the default resolution, 26 MB a nuScenes frame's six 1600 x 900 images).
+inline constexpr int64_t kFrameCacheMb = 1024;
+
 struct SynthSpec {
   uint64_t seed = 0;
   int64_t scenes = 64;
   synth::SynthConfig config;
   std::string family;     // empty: every family; else only its scenes are in a split
-  int64_t cache_mb = 1024;  // rendered frames kept in memory up to this size (0: render every visit)
+  int64_t cache_mb = kFrameCacheMb;  // frames kept in memory up to this size (0: render every visit)
 };
 SynthSpec parse_synth_spec(const std::string& spec);
 
