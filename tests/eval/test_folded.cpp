@@ -114,3 +114,35 @@ TEST_CASE("folded/attention selectivity: uniform rows give entropy 1 and spread 
   CHECK(s.entropy == doctest::Approx(0.0).epsilon(1e-9));
   CHECK(s.spread == doctest::Approx(0.75).epsilon(1e-6));
 }
+
+TEST_CASE("folded/geometric routing: attention on each cell's own patch column scores 1, uniform its share") {
+  // One camera at the origin looking along ego +x (camera x = -ego y, y = -ego z, z = ego x), 56 x 28
+  // pixels in 4 x 2 patches of 14, fx = fy = 20, centre (28, 14). A 3 x 3 BEV grid over [-10, 10]^2:
+  // only row 2 (x = +10) is in front; its cells y = -10, 0, +10 land at u = 48, 28, 8: columns 3, 2, 0.
+  eval::AttentionMaps a;
+  a.bev_h = 3, a.bev_w = 3;
+  a.cameras = {eval::CameraTokens{0, 2, 4}};  // 8 patch tokens, then the CLS token: L = 9
+  eval::AttentionMaps::CameraGeometry g;
+  g.k = {20, 0, 28, 0, 20, 14, 0, 0, 1};
+  g.ego_to_cam = {0, -1, 0, 0, 0, 0, -1, 0, 1, 0, 0, 0, 0, 0, 0, 1};
+  const std::array<double, 3> lo{-10, -10, -1}, hi{10, 10, 5};
+  std::vector<double> w(9 * 9, 0.0);
+  const int columns[3] = {3, 2, 0};
+  for (int col = 0; col < 3; ++col)
+    for (int row = 0; row < 2; ++row) w[size_t((6 + col) * 9 + row * 4 + columns[col])] = 0.5;  // query 6 + col, both patch rows
+  for (int q = 0; q < 6; ++q) w[size_t(q * 9 + 8)] = 1.0;  // the unseen cells look anywhere (here: CLS)
+  a.weights = from_vector(w, {9, 9});
+  eval::AttentionMaps::Routing r = a.geometric_routing({g}, lo, hi, 0.0, 14);
+  CHECK(r.cells == 3);
+  CHECK(r.learned == doctest::Approx(1.0));
+  CHECK(r.uniform == doctest::Approx(2.0 / 9.0));
+  // Uniform attention scores exactly its share; attention one column off scores 0.
+  a.weights = full({9, 9}, 1.0 / 9.0);
+  r = a.geometric_routing({g}, lo, hi, 0.0, 14);
+  CHECK(r.learned == doctest::Approx(r.uniform));
+  for (double& x : w) x = 0;
+  for (int col = 0; col < 3; ++col) w[size_t((6 + col) * 9 + (columns[col] + 1) % 4)] = 1.0;
+  a.weights = from_vector(w, {9, 9});
+  CHECK(a.geometric_routing({g}, lo, hi, 0.0, 14).learned == doctest::Approx(0.0));
+  CHECK_THROWS_AS(a.geometric_routing({g, g}, lo, hi, 0.0, 14), std::invalid_argument);
+}

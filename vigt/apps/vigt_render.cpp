@@ -119,6 +119,21 @@ int main(int argc, char** argv) {
       std::printf("%s: %lld rays, AbsRel %.4f, CD %.3f -> %s\n", info.name.c_str(), (long long)m.rays, m.absrel, m.chamfer.chamfer, dir.string().c_str());
       // Whether the BEV queries learned where to look: near-uniform, query-independent attention
       // (entropy ~1, spread ~0) means every BEV cell reads the same average of the images.
+      // Where the last projector's queries look, against the calibration (which the model never sees).
+      std::vector<eval::AttentionMaps::CameraGeometry> geometry;
+      for (size_t c = 0; c < cams.images.size(); ++c) {
+        const data::CameraView& v = frame.cameras[c];
+        const double sx = double(cams.images[c].size(2)) / double(v.width), sy = double(cams.images[c].size(1)) / double(v.height);
+        eval::AttentionMaps::CameraGeometry g;
+        const std::vector<double> k = to_vector(v.intrinsics), m = to_vector(v.ego_to_cam);
+        for (int i = 0; i < 3; ++i)
+          for (int j = 0; j < 3; ++j) g.k[size_t(3 * i + j)] = k[size_t(3 * i + j)] * (i == 0 ? sx : i == 1 ? sy : 1.0);
+        std::copy(m.begin(), m.end(), g.ego_to_cam.begin());
+        geometry.push_back(g);
+      }
+      const auto routing = att.geometric_routing(geometry, model->config.roi_min, model->config.roi_max, 0.5, model->config.backbone.patch_size);
+      std::printf("  last projector's attention on each BEV cell's own patch columns: %.3f (uniform %.3f, %.2fx) over %lld cells\n",
+                  routing.learned, routing.uniform, routing.uniform > 0 ? routing.learned / routing.uniform : 0.0, (long long)routing.cells);
       std::printf("  projector attention (entropy of uniform, spread):");
       for (int64_t p = 0; p < int64_t(trace.kv.size()); ++p) {
         const eval::AttentionMaps::Selectivity sel = (p + 1 == int64_t(trace.kv.size()) ? att : eval::projector_attention(*model, cams, trace, p)).selectivity();

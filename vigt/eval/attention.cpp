@@ -75,6 +75,43 @@ AttentionMaps::Selectivity AttentionMaps::selectivity() const {
   return s;
 }
 
+AttentionMaps::Routing AttentionMaps::geometric_routing(const std::vector<CameraGeometry>& geometry,
+                                                        const std::array<double, 3>& roi_min,
+                                                        const std::array<double, 3>& roi_max, double z, int64_t patch) const {
+  if (geometry.size() != cameras.size()) throw std::invalid_argument("geometric_routing: one geometry per camera");
+  const int64_t L = weights.size(1);
+  const float* w = weights.data<float>();
+  int64_t keys = 0;  // patch and CLS tokens: what uniform attention spreads over
+  for (const CameraTokens& c : cameras) keys += c.grid_h * c.grid_w + 1;
+  Routing r;
+  for (int64_t row = 0; row < bev_h; ++row)
+    for (int64_t col = 0; col < bev_w; ++col) {
+      const double x = roi_min[0] + (bev_h > 1 ? double(row) / double(bev_h - 1) : 0.5) * (roi_max[0] - roi_min[0]);
+      const double y = roi_min[1] + (bev_w > 1 ? double(col) / double(bev_w - 1) : 0.5) * (roi_max[1] - roi_min[1]);
+      double mass = 0;
+      int64_t tokens = 0;
+      for (size_t c = 0; c < cameras.size(); ++c) {
+        const auto& m = geometry[c].ego_to_cam;
+        const double xc = m[0] * x + m[1] * y + m[2] * z + m[3], yc = m[4] * x + m[5] * y + m[6] * z + m[7];
+        const double zc = m[8] * x + m[9] * y + m[10] * z + m[11];
+        if (zc <= 0.1) continue;  // behind this camera
+        const auto& k = geometry[c].k;
+        const double u = (k[0] * xc + k[1] * yc) / zc + k[2];
+        const int64_t column = int64_t(std::floor(u / double(patch)));
+        const CameraTokens& t = cameras[c];
+        if (column < 0 || column >= t.grid_w) continue;  // outside this image
+        for (int64_t i = 0; i < t.grid_h; ++i) mass += w[(bev_w * row + col) * L + t.offset + i * t.grid_w + column];
+        tokens += t.grid_h;
+      }
+      if (tokens == 0) continue;  // no camera sees this cell
+      r.learned += mass;
+      r.uniform += double(tokens) / double(keys);
+      ++r.cells;
+    }
+  if (r.cells > 0) r.learned /= double(r.cells), r.uniform /= double(r.cells);
+  return r;
+}
+
 std::vector<float> AttentionMaps::bev_to_camera(int64_t query, int64_t camera) const {
   const CameraTokens& c = cameras.at(size_t(camera));
   if (query < 0 || query >= bev_h * bev_w) throw std::invalid_argument("bev_to_camera: query out of range");

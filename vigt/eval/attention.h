@@ -5,6 +5,7 @@
 //   A_h = softmax(q_h k_h^T / sqrt(D)) per head, A = mean over heads   -> [Q, L].
 // kv is the tapped layer's camera-token sequence (EncodeTrace::kv[p]): per camera its patch tokens
 // row-major, then its CLS token, cameras in CameraSet order.
+#include <array>
 #include <cstdint>
 #include <vector>
 
@@ -32,6 +33,22 @@ struct AttentionMaps {
   // (0 = every BEV cell looks at the same tokens, so the projector cannot place anything).
   struct Selectivity { double entropy = 0, spread = 0; };
   Selectivity selectivity() const;
+
+  // Whether the queries look where their cell is, scored with the calibration the model never sees.
+  // BEV query (row r, col c) stands for the ego point x = roi_min.x + r / (bev_h - 1) * extent.x (rows
+  // follow ego x, as the decoder samples the BEV map; likewise col and y) at height z; the cell's
+  // tokens are, for each camera whose image it projects into, the patch column it lands in (every row:
+  // depth is what the projector must find out). learned: the attention mass on those tokens, averaged
+  // over the cells some camera sees; uniform: the same for attention spread evenly over all patch and
+  // CLS tokens. learned / uniform = 1 means no routing; a projector that reads only its cell's columns
+  // gets learned = 1.
+  struct CameraGeometry {
+    std::array<double, 9> k{};            // intrinsics in this camera's network-input pixels, row-major
+    std::array<double, 16> ego_to_cam{};  // ego frame -> camera frame (x right, y down, z forward), row-major
+  };
+  struct Routing { double learned = 0, uniform = 0; int64_t cells = 0; };
+  Routing geometric_routing(const std::vector<CameraGeometry>& geometry, const std::array<double, 3>& roi_min,
+                            const std::array<double, 3>& roi_max, double z, int64_t patch) const;
 };
 
 // cameras: the preprocessed sample that trace came from (for the patch grids); projector: which one.
