@@ -59,7 +59,8 @@ MultiheadAttention::MultiheadAttention(int64_t embed_dim, int64_t num_heads, Gen
   init::zeros_(out_proj->bias);
 }
 
-Tensor MultiheadAttention::forward(const Tensor& query, const Tensor& key, const Tensor& value, const Tensor& key_padding_mask) const {
+Tensor MultiheadAttention::forward(const Tensor& query, const Tensor& key, const Tensor& value, const Tensor& key_padding_mask,
+                                   const Tensor& score_bias) const {
   const int64_t E = embed_dim, H = num_heads, D = E / H;
   const int64_t B = query.size(0), Lq = query.size(1), Lk = key.size(1);
   // The packed projection, sliced without copies: rows [0,E) = Wq, [E,2E) = Wk, [2E,3E) = Wv.
@@ -69,7 +70,9 @@ Tensor MultiheadAttention::forward(const Tensor& query, const Tensor& key, const
   q = permute(reshape(q, {B, Lq, H, D}), {0, 2, 1, 3});                                            // [B, H, Lq, D]
   k = permute(reshape(k, {B, Lk, H, D}), {0, 2, 1, 3});                                            // [B, H, Lk, D]
   v = permute(reshape(v, {B, Lk, H, D}), {0, 2, 1, 3});                                            // [B, H, Lk, D]
-  Tensor o = attention(q, k, v, key_padding_mask, 1.0 / std::sqrt(double(D)));                   // [B, H, Lq, D]
+  const double scale = 1.0 / std::sqrt(double(D));
+  Tensor o = score_bias.defined() ? attention_composed(q, k, v, key_padding_mask, scale, score_bias)  // [B, H, Lq, D]
+                                  : attention(q, k, v, key_padding_mask, scale);
   o = reshape(permute(o, {0, 2, 1, 3}), {B, Lq, E});                                               // [B, Lq, E]
   return out_proj->forward(o);                                                                     // [B, Lq, E]
 }

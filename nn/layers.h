@@ -51,8 +51,10 @@ class ConvTranspose2d : public Module {
 class MultiheadAttention : public Module {
  public:
   MultiheadAttention(int64_t embed_dim, int64_t num_heads, Generator& gen);
-  // query [B, Lq, E], key/value [B, Lk, E], key_padding_mask u8 [B, Lk] (1 = ignore) or undefined.
-  Tensor forward(const Tensor& query, const Tensor& key, const Tensor& value, const Tensor& key_padding_mask = Tensor()) const;
+  // query [B, Lq, E], key/value [B, Lk, E], key_padding_mask u8 [B, Lk] (1 = ignore) or undefined;
+  // score_bias [B, Lq, Lk] added to every head's scores (then the composed attention runs) or undefined.
+  Tensor forward(const Tensor& query, const Tensor& key, const Tensor& value, const Tensor& key_padding_mask = Tensor(),
+                 const Tensor& score_bias = Tensor()) const;
   int64_t embed_dim, num_heads;
   Tensor in_proj_weight, in_proj_bias;
   std::shared_ptr<Linear> out_proj;

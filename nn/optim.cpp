@@ -17,7 +17,7 @@ namespace vigt::nn {
 namespace {
 bool is_no_decay(const std::string& name, const Tensor& t) {
   if (t.dim() <= 1) return true;
-  for (const char* token : {"cls_token", "mask_token", "pos_embed", "bev_queries", "slot_embed"})
+  for (const char* token : {"cls_token", "mask_token", "pos_embed", "bev_queries", "slot_embed", "routing_bias"})
     if (name.find(token) != std::string::npos) return true;
   return false;
 }

@@ -8,6 +8,9 @@
 
 namespace vigt::model {
 
+// Rig slots the camera-slot embedding and the routing bias tell apart (a rig has at most 8 cameras).
+inline constexpr int64_t kMaxCameraSlots = 8;
+
 struct BackboneConfig {        // DINOv2 ViT
   int64_t img_size = 518;      // pos-embed base grid = img_size / patch_size per side
   int64_t patch_size = 14;
@@ -62,6 +65,10 @@ struct ViGTConfig {
   // small model need not infer each view's heading from content. Calibration-free: only the order.
   bool camera_slot_embedding = false;
   double camera_slot_embedding_init_std = 0.02;  // of its initial draw; the tokens it is added to have unit scale
+  // Not in the release: a learned routing prior per BEV query, camera slot and image column, added to
+  // the projectors' attention scores (BevProjector::routing_bias). Calibration-free: only the order.
+  bool projector_routing_bias = false;
+  int64_t projector_routing_bins = 8;  // across an image's width
   std::string name = "paper";
 
   // Reads a config file (ours in configs/, or a fixture's config.json); unknown keys inside the

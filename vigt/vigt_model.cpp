@@ -60,6 +60,8 @@ Tensor ViGT::encode(const std::vector<CameraSet>& batch, EncodeTrace* trace) con
   // Per tapped layer, per sample: that sample's cameras' tokens in one sequence [sum L_c, E].
   std::vector<std::vector<Tensor>> per_layer(n_layers);
   std::vector<Tensor> camera_cls;  // per sample [C, E]: each camera's CLS of the last tapped layer
+  std::vector<std::vector<CameraGrid>> layout;  // per sample, its cameras in token order (the routing bias reads it)
+  const int64_t patch = config.backbone.patch_size;
   for (const CameraSet& s : batch) {
     const int64_t C = int64_t(s.images.size());
     if (C == 0) throw std::invalid_argument("ViGT::encode: a sample without cameras");
@@ -89,6 +91,18 @@ Tensor ViGT::encode(const std::vector<CameraSet>& batch, EncodeTrace* trace) con
         for (size_t k = 0; k < g.size(); ++k) cam_tokens[l][g[k]] = select(taps.layers[l], 0, int64_t(k));  // [L, E]
     }
     for (int64_t l = 0; l < n_layers; ++l) per_layer[l].push_back(C == 1 ? cam_tokens[l][0] : concat(cam_tokens[l], 0));  // [sum L_c, E]
+    if (config.projector_routing_bias) {
+      if (int64_t(s.slots.size()) != C)
+        throw std::invalid_argument("ViGT::encode: the routing bias needs a slot per camera (CameraSet::slots, data::rig_slots)");
+      std::vector<CameraGrid> cams;
+      for (int64_t c = 0; c < C; ++c) {
+        const CameraGrid g{s.slots[c], s.images[c].size(1) / patch, s.images[c].size(2) / patch};
+        if (g.grid_h * g.grid_w + 1 != cam_tokens[0][c].size(0))
+          throw std::logic_error("ViGT::encode: camera " + std::to_string(c) + "'s tokens are not its patch grid and a CLS token");
+        cams.push_back(g);
+      }
+      layout.push_back(cams);
+    }
     if (camera_slot_embed.defined()) {
       if (int64_t(s.slots.size()) != C)
         throw std::invalid_argument("ViGT::encode: the camera-slot embedding needs a slot per camera (CameraSet::slots, data::rig_slots)");
@@ -127,7 +141,7 @@ Tensor ViGT::encode(const std::vector<CameraSet>& batch, EncodeTrace* trace) con
     Tensor mask;
     Tensor kv = pad_sequences(per_layer[l], &mask);                             // [B, Lmax, E]
     if (trace) { trace->kv.push_back(kv); trace->key_padding_mask = mask; }
-    Tensor out = (*projectors)[l].forward(kv, mask, camera_tokens);             // [B, Q (+ C), E]
+    Tensor out = (*projectors)[l].forward(kv, mask, camera_tokens, layout);     // [B, Q (+ C), E]
     if (camera_tokens.defined()) {
       camera_tokens = narrow(out, 1, Q, out.size(1) - Q);                        // [B, C, E] to the next projector
       out = narrow(out, 1, 0, Q);                                                // [B, Q, E]

@@ -62,7 +62,7 @@ class ViGT : public nn::Module {
   // [kMaxCameraSlots, E], added to every token of the camera in that slot, at every tapped layer
   // (config.camera_slot_embedding; undefined otherwise, so the release's state dict is unchanged).
   Tensor camera_slot_embed;
-  static constexpr int64_t kMaxCameraSlots = 8;
+  static constexpr int64_t kMaxCameraSlots = model::kMaxCameraSlots;
 };
 
 }  // namespace vigt::model

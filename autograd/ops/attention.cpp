@@ -47,12 +47,18 @@ Tensor attention(const Tensor& q, const Tensor& k, const Tensor& v, const Tensor
   return attention_composed(q, k, v, key_padding_mask, scale);
 }
 
-Tensor attention_composed(const Tensor& q, const Tensor& k, const Tensor& v, const Tensor& key_padding_mask, std::optional<double> scale) {
+Tensor attention_composed(const Tensor& q, const Tensor& k, const Tensor& v, const Tensor& key_padding_mask, std::optional<double> scale,
+                          const Tensor& score_bias) {
   profile::ProfileScope scope("attention");
   ops_detail::check_attention_inputs(q, k, v, key_padding_mask);
-  const int64_t batch = q.shape()[0], lk = k.shape()[2], d = q.shape()[3];
+  const int64_t batch = q.shape()[0], lq = q.shape()[2], lk = k.shape()[2], d = q.shape()[3];
   const double s = scale ? *scale : 1.0 / std::sqrt(double(std::max<int64_t>(d, 1)));
   Tensor scores = mul(matmul(q, transpose(k, -1, -2)), s);  // [B, H, Lq, Lk]; k^T is a view, read with Trans::yes
+  if (score_bias.defined()) {
+    if (score_bias.shape() != Shape{batch, lq, lk})
+      throw std::invalid_argument("attention_composed: score_bias must be [B, Lq, Lk] = " + shape_str({batch, lq, lk}) + ", got " + shape_str(score_bias.shape()));
+    scores = add(scores, unsqueeze(score_bias, 1));  // the same prior for every head
+  }
   if (!key_padding_mask.defined()) return matmul(softmax(scores, -1), v);
 
   // Masks are constants: built directly, [B, 1, 1, Lk] and [B, 1, 1, 1], broadcast by where().

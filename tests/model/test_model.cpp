@@ -236,3 +236,65 @@ TEST_CASE("model/conv stem: replaces patch_embed.proj, gives the stride's token 
   const double patch = 2.0 * (7 * 14) * double(E) * 3 * 4 * 4;
   CHECK(forward_flops(cfg, 1, 28, 56).vit - forward_flops(patchy, 1, 28, 56).vit == doctest::Approx(stem - patch));
 }
+
+TEST_CASE("model/projector routing bias: zero at the start (the same output), learned per slot and column") {
+  ViGTConfig cfg = ViGTConfig::from_file(config_path("micro"));
+  ViGT plain(cfg, 4);
+  cfg.projector_routing_bias = true;
+  cfg.projector_routing_bins = 4;
+  ViGT routed(cfg, 4);
+  const BevProjector& p0 = (*routed.projectors)[0];
+  const int64_t Q = cfg.cam2bev_bev_shape[0] * cfg.cam2bev_bev_shape[1];
+  CHECK(p0.routing_bias.shape() == Shape{Q, kMaxCameraSlots, 4});
+  CHECK(routed.named_parameters(false).size() == plain.named_parameters(false).size() + size_t(cfg.cam2bev_num_layers));
+  Generator gen(3);
+  Tensor a = normal({3, 28, 56}, 0, 1, DType::f32, gen), b = normal({3, 28, 42}, 0, 1, DType::f32, gen);
+  const CameraSet cams{{a, b}, 0, {0, 2}};
+  {
+    // Zeros (no random draw): the release parameters start the same, and the output is the plain model's
+    // up to the composed attention's rounding (f32, sums of ~20 terms).
+    NoGradGuard no_grad;
+    const std::vector<double> x = to_vector(routed.encode({cams})), y = to_vector(plain.encode({cams}));
+    double err = 0, mx = 0;
+    for (size_t i = 0; i < x.size(); ++i) err = std::max(err, std::abs(x[i] - y[i])), mx = std::max(mx, std::abs(y[i]));
+    CHECK(err <= 1e-5 * mx);
+  }
+  // The prior a query gives camera tokens: its slot's bins interpolated at each column, the same on every
+  // row, 0 on CLS and padding. Slot 2, bins (0, 1, 2, 3) + q: a 3-column grid reads the bins at
+  // t = 4 (j + 0.5) / 3 - 0.5 = 1/6, 3/2, 17/6.
+  std::vector<double> table(size_t(Q * kMaxCameraSlots * 4), 0.0);
+  for (int64_t q = 0; q < Q; ++q)
+    for (int64_t u = 0; u < 4; ++u) table[size_t((q * kMaxCameraSlots + 2) * 4 + u)] = double(u) + double(q);
+  {
+    NoGradGuard no_grad;
+    copy_into(p0.routing_bias, from_vector(table, p0.routing_bias.shape()));
+  }
+  const Tensor s = p0.routing_scores({{CameraGrid{2, 2, 3}}}, 9);  // 6 patches, CLS, 2 padding
+  REQUIRE(s.shape() == Shape{1, Q, 9});
+  const std::vector<double> v = to_vector(s);
+  for (int64_t q = 0; q < Q; ++q) {
+    const double* row = v.data() + q * 9;
+    for (int r = 0; r < 2; ++r) {
+      CHECK(row[r * 3 + 0] == doctest::Approx(double(q) + 1.0 / 6.0));
+      CHECK(row[r * 3 + 1] == doctest::Approx(double(q) + 1.5));
+      CHECK(row[r * 3 + 2] == doctest::Approx(double(q) + 17.0 / 6.0));
+    }
+    CHECK(row[6] == 0.0);
+    CHECK(row[7] == 0.0);
+    CHECK(row[8] == 0.0);
+  }
+  // Gradients reach the slots in use only; a camera count without slots, or a bad slot, is refused.
+  backward(sum(routed.encode({cams})));
+  const Tensor g = p0.routing_bias.grad();
+  REQUIRE(g.defined());
+  for (int64_t slot = 0; slot < kMaxCameraSlots; ++slot) {
+    const std::vector<double> row = to_vector(select(g, 1, slot));
+    const bool used = slot == 0 || slot == 2, any = std::any_of(row.begin(), row.end(), [](double x) { return x != 0; });
+    CHECK_MESSAGE(any == used, "slot " << slot);
+  }
+  NoGradGuard no_grad;
+  CHECK_THROWS_WITH_AS(routed.encode({CameraSet{{a, b}, 0}}), doctest::Contains("slot per camera"), std::invalid_argument);
+  CHECK_THROWS_WITH_AS(p0.routing_scores({{CameraGrid{kMaxCameraSlots, 2, 3}}}, 9), doctest::Contains("outside"), std::invalid_argument);
+  cfg.camera_token_queries = true;
+  CHECK_THROWS_WITH_AS(cfg.validate("cfg"), doctest::Contains("camera_token_queries"), std::runtime_error);
+}
