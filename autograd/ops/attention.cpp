@@ -47,6 +47,10 @@ Tensor attention(const Tensor& q, const Tensor& k, const Tensor& v, const Tensor
   return attention_composed(q, k, v, key_padding_mask, scale);
 }
 
+Tensor attention_composed(const Tensor& q, const Tensor& k, const Tensor& v, const Tensor& key_padding_mask, std::optional<double> scale) {
+  return attention_composed(q, k, v, key_padding_mask, scale, Tensor());
+}
+
 Tensor attention_composed(const Tensor& q, const Tensor& k, const Tensor& v, const Tensor& key_padding_mask, std::optional<double> scale,
                           const Tensor& score_bias) {
   profile::ProfileScope scope("attention");

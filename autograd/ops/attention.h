@@ -24,10 +24,12 @@ Tensor attention(const Tensor& q, const Tensor& k, const Tensor& v, const Tensor
                  std::optional<double> scale = std::nullopt);
 
 // The same contract, always composed from matmul, mul, where and softmax (any device, any floating dtype).
-// score_bias: undefined, or [B, Lq, Lk] of q's dtype added to every head's scaled scores before the
-// mask and the softmax (a learned attention prior; gradients flow to it).
 Tensor attention_composed(const Tensor& q, const Tensor& k, const Tensor& v, const Tensor& key_padding_mask = Tensor(),
-                          std::optional<double> scale = std::nullopt, const Tensor& score_bias = Tensor());
+                          std::optional<double> scale = std::nullopt);
+// ... plus score_bias: undefined, or [B, Lq, Lk] of q's dtype added to every head's scaled scores
+// before the mask and the softmax (a learned attention prior; gradients flow to it).
+Tensor attention_composed(const Tensor& q, const Tensor& k, const Tensor& v, const Tensor& key_padding_mask,
+                          std::optional<double> scale, const Tensor& score_bias);
 
 namespace ops_detail {
 // The argument checks shared by attention(), attention_composed() and attention_fused(): devices,

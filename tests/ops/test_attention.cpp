@@ -17,7 +17,8 @@ InputSpec spec(Shape s) { return InputSpec{std::move(s), -1.0, 1.0, true, Tensor
 
 // For each (b, h, i): scores over the non-padded keys, softmax, weighted sum of v. A query with no
 // valid key gets a zero output (the documented choice; PyTorch gives NaN).
-ref::Array ref_attention(const ref::Array& q, const ref::Array& k, const ref::Array& v, const ref::Array* mask, double scale) {
+ref::Array ref_attention(const ref::Array& q, const ref::Array& k, const ref::Array& v, const ref::Array* mask, double scale,
+                         const ref::Array* bias = nullptr) {
   const int64_t B = q.shape[0], H = q.shape[1], Lq = q.shape[2], D = q.shape[3], Lk = k.shape[2], Dv = v.shape[3];
   ref::Array out({B, H, Lq, Dv});
   for (int64_t b = 0; b < B; ++b)
@@ -29,7 +30,7 @@ ref::Array ref_attention(const ref::Array& q, const ref::Array& k, const ref::Ar
           if (mask && mask->at({b, j}) != 0) continue;
           double s = 0;
           for (int64_t c = 0; c < D; ++c) s += q.at({b, h, i, c}) * k.at({b, h, j, c});
-          sc[j] = s * scale;
+          sc[j] = s * scale + (bias ? bias->at({b, i, j}) : 0.0);
           m = std::max(m, sc[j]);
         }
         if (m == -INFINITY) continue;  // every key padded: zeros
@@ -80,6 +81,30 @@ std::vector<OpCase> attention_cases() {
   };
 }
 
+// A score bias [B, Lq, Lk] (the projectors' routing prior) added to every head's scores before the mask:
+// attention_composed's own argument, with gradients to the bias (the harness's gradcheck covers it).
+std::vector<OpCase> score_bias_cases() {
+  std::vector<OpCase> out;
+  for (bool masked : {false, true}) {
+    const int64_t B = 2, H = 2, Lq = 3, Lk = 4, D = 3;
+    const std::vector<double> mask{0, 1, 0, 0, /**/ 0, 0, 0, 1};
+    OpCase c;
+    c.name = std::string("attention_composed score bias") + (masked ? " masked" : "");
+    c.inputs = {spec({B, H, Lq, D}), spec({B, H, Lk, D}), spec({B, H, Lk, D}), InputSpec{{B, Lq, Lk}, -2.0, 2.0, true, Tensor(), 0.0}};
+    if (masked) c.inputs.push_back(InputSpec{{B, Lk}, 0, 0, false, from_vector(mask, {B, Lk}, DType::u8), 0.0});
+    c.op = [masked](const std::vector<Tensor>& in) { return attention_composed(in[0], in[1], in[2], masked ? in[4] : Tensor(), std::nullopt, in[3]); };
+    c.reference = [masked](const std::vector<Tensor>& in) {
+      ref::Array m = masked ? ref::Array::of(in[4]) : ref::Array(), bias = ref::Array::of(in[3]);
+      return ref_attention(ref::Array::of(in[0]), ref::Array::of(in[1]), ref::Array::of(in[2]), masked ? &m : nullptr, 1.0 / std::sqrt(3.0), &bias)
+          .tensor();
+    };
+    c.rtol = kRtol;
+    c.atol = kAtol;
+    out.push_back(c);
+  }
+  return out;
+}
+
 // Packed QKV: one [B, L, 3 * H * D] projection, q/k/v taken as strided views (no copies).
 std::vector<OpCase> packed_cases() {
   const int64_t B = 2, L = 4, H = 2, D = 3;
@@ -110,6 +135,13 @@ std::vector<OpCase> packed_cases() {
 
 VIGT_OP_TEST("attention", attention_cases)
 VIGT_OP_TEST("attention_packed_qkv", packed_cases)
+VIGT_OP_TEST("attention_score_bias", score_bias_cases)
+
+TEST_CASE("op/attention_composed refuses a score bias of the wrong shape") {
+  Tensor q = uniform({1, 2, 3, 4}, -1, 1), k = uniform({1, 2, 5, 4}, -1, 1), v = uniform({1, 2, 5, 4}, -1, 1);
+  CHECK_THROWS_WITH_AS(attention_composed(q, k, v, Tensor(), std::nullopt, zeros({1, 5, 3})), doctest::Contains("score_bias must be [B, Lq, Lk]"),
+                       std::invalid_argument);
+}
 
 TEST_CASE("op/attention fully masked rows give zeros, never NaN, in value and gradient") {
   Tensor q = uniform({2, 2, 3, 4}, -1, 1, DType::f64).set_requires_grad();
