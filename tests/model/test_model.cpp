@@ -88,7 +88,7 @@ TEST_CASE("model/padding masks every padded key (not one too few)") {
   CHECK(err <= 1e-5 * mx);
 }
 
-TEST_CASE("model/cameras of different sizes in one sample; camera order does not matter") {
+TEST_CASE("model/cameras of different sizes in one sample, camera order does not matter") {
   ViGT m(ViGTConfig::from_file(config_path("micro")), 4);
   NoGradGuard no_grad;
   Generator gen(12);
@@ -104,7 +104,7 @@ TEST_CASE("model/cameras of different sizes in one sample; camera order does not
   CHECK(to_vector(c) != x);
 }
 
-TEST_CASE("model/camera-slot embedding: off keeps the release's keys; on, the slot changes the output") {
+TEST_CASE("model/camera-slot embedding: off keeps the release's keys, on, the slot changes the output") {
   ViGTConfig cfg = ViGTConfig::from_file(config_path("micro"));
   ViGT plain(cfg, 4);
   cfg.camera_slot_embedding = true;
@@ -129,7 +129,7 @@ TEST_CASE("model/camera-slot embedding: off keeps the release's keys; on, the sl
   CHECK_THROWS_WITH_AS(slotted.encode({bad}), doctest::Contains("outside"), std::invalid_argument);
 }
 
-TEST_CASE("model/camera-slot embedding: gradients reach exactly the slots in use; init scales are settable") {
+TEST_CASE("model/camera-slot embedding: gradients reach exactly the slots in use, init scales are settable") {
   ViGTConfig cfg = ViGTConfig::from_file(config_path("micro"));
   cfg.camera_slot_embedding = true;
   ViGT m(cfg, 4);

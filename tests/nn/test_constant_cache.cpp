@@ -22,7 +22,7 @@ TEST_CASE("constant_cache/one value per key, made once, shared") {
   CHECK(to_vector(c) == std::vector<double>{4, 4, 4, 4});
 }
 
-TEST_CASE("constant_cache/a changed stamp remakes the entry; values never record a graph") {
+TEST_CASE("constant_cache/a changed stamp remakes the entry, values never record a graph") {
   nn::ConstantCache<int, Tensor, int> cache;
   Tensor w = full({2}, 1.0);
   w.set_requires_grad(true);

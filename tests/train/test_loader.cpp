@@ -12,7 +12,7 @@
 using namespace vigt;
 using namespace vigt::apps;
 
-TEST_CASE("loader/batches depend only on (seed, step); families are balanced") {
+TEST_CASE("loader/batches depend only on (seed, step), families are balanced") {
   auto source = open_source("synth:seed=2,scenes=16");
   TrainConfig cfg;
   cfg.queries.positives = cfg.queries.negatives = 64;
