@@ -162,7 +162,8 @@ SynthSpec parse_synth_spec(const std::string& spec) {
     }
   }
   if (out.scenes < 1) throw std::invalid_argument("--data " + spec + ": scenes must be >= 1");
-  if (out.cache_mb < 0) throw std::invalid_argument("--data " + spec + ": cache must be >= 0 (MB; 0 = render every visit)");
+  if (out.cache_mb < 0 || out.cache_mb > (int64_t(1) << 30))
+    throw std::invalid_argument("--data " + spec + ": cache must be >= 0 and <= 2^30 (MB; 0 = render every visit)");
   out.config.validate();
   return out;
 }
