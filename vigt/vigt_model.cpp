@@ -18,6 +18,15 @@ ViGT::ViGT(const ViGTConfig& c, uint64_t seed) : config(c) {
   }
 }
 
+std::vector<CameraGrid> ViGT::camera_grids(const CameraSet& s) const {
+  if (s.slots.size() != s.images.size())
+    throw std::invalid_argument("ViGT::encode: the routing bias needs a slot per camera (CameraSet::slots, data::rig_slots)");
+  const int64_t patch = config.backbone.patch_size;
+  std::vector<CameraGrid> grids;
+  for (size_t c = 0; c < s.images.size(); ++c) grids.push_back({s.slots[c], s.images[c].size(1) / patch, s.images[c].size(2) / patch});
+  return grids;
+}
+
 Tensor ViGT::pad_sequences(const std::vector<Tensor>& seqs, Tensor* key_padding_mask) {
   int64_t lmax = 0;
   for (const Tensor& s : seqs) lmax = std::max(lmax, s.size(0));
@@ -61,7 +70,6 @@ Tensor ViGT::encode(const std::vector<CameraSet>& batch, EncodeTrace* trace) con
   std::vector<std::vector<Tensor>> per_layer(n_layers);
   std::vector<Tensor> camera_cls;  // per sample [C, E]: each camera's CLS of the last tapped layer
   std::vector<std::vector<CameraGrid>> layout;  // per sample, its cameras in token order (the routing bias reads it)
-  const int64_t patch = config.backbone.patch_size;
   for (const CameraSet& s : batch) {
     const int64_t C = int64_t(s.images.size());
     if (C == 0) throw std::invalid_argument("ViGT::encode: a sample without cameras");
@@ -92,16 +100,10 @@ Tensor ViGT::encode(const std::vector<CameraSet>& batch, EncodeTrace* trace) con
     }
     for (int64_t l = 0; l < n_layers; ++l) per_layer[l].push_back(C == 1 ? cam_tokens[l][0] : concat(cam_tokens[l], 0));  // [sum L_c, E]
     if (config.projector_routing_bias) {
-      if (int64_t(s.slots.size()) != C)
-        throw std::invalid_argument("ViGT::encode: the routing bias needs a slot per camera (CameraSet::slots, data::rig_slots)");
-      std::vector<CameraGrid> cams;
-      for (int64_t c = 0; c < C; ++c) {
-        const CameraGrid g{s.slots[c], s.images[c].size(1) / patch, s.images[c].size(2) / patch};
-        if (g.grid_h * g.grid_w + 1 != cam_tokens[0][c].size(0))
+      layout.push_back(camera_grids(s));
+      for (int64_t c = 0; c < C; ++c)
+        if (layout.back()[size_t(c)].grid_h * layout.back()[size_t(c)].grid_w + 1 != cam_tokens[0][c].size(0))
           throw std::logic_error("ViGT::encode: camera " + std::to_string(c) + "'s tokens are not its patch grid and a CLS token");
-        cams.push_back(g);
-      }
-      layout.push_back(cams);
     }
     if (camera_slot_embed.defined()) {
       if (int64_t(s.slots.size()) != C)

@@ -53,6 +53,9 @@ class ViGT : public nn::Module {
   // Joins per-sample token sequences [L_b, E] into [B, Lmax, E] with zero rows after each and a
   // mask that is 1 on exactly those rows (the release masks one row too few: not copied).
   static Tensor pad_sequences(const std::vector<Tensor>& seqs, Tensor* key_padding_mask);
+  // The sample's cameras in token order, each with its rig slot and patch grid (what the routing bias
+  // reads); throws when the sample has no slot per camera.
+  std::vector<CameraGrid> camera_grids(const CameraSet& s) const;
 
   ViGTConfig config;
   std::shared_ptr<ImageEncoder> cam_encoder;

@@ -117,8 +117,6 @@ int main(int argc, char** argv) {
                         att.cameras[c].grid_w, att.cameras[c].grid_h);
       }
       std::printf("%s: %lld rays, AbsRel %.4f, CD %.3f -> %s\n", info.name.c_str(), (long long)m.rays, m.absrel, m.chamfer.chamfer, dir.string().c_str());
-      // Whether the BEV queries learned where to look: near-uniform, query-independent attention
-      // (entropy ~1, spread ~0) means every BEV cell reads the same average of the images.
       // Where the last projector's queries look, against the calibration (which the model never sees).
       std::vector<eval::AttentionMaps::CameraGeometry> geometry;
       for (size_t c = 0; c < cams.images.size(); ++c) {
@@ -134,6 +132,8 @@ int main(int argc, char** argv) {
       const auto routing = att.geometric_routing(geometry, model->config.roi_min, model->config.roi_max, 0.5, model->config.backbone.patch_size);
       std::printf("  last projector's attention on each BEV cell's own patch columns: %.3f (uniform %.3f, %.2fx) over %lld cells\n",
                   routing.learned, routing.uniform, routing.uniform > 0 ? routing.learned / routing.uniform : 0.0, (long long)routing.cells);
+      // Whether the BEV queries look anywhere in particular: near-uniform, query-independent attention
+      // (entropy ~1, spread ~0) means every BEV cell reads the same average of the images.
       std::printf("  projector attention (entropy of uniform, spread):");
       for (int64_t p = 0; p < int64_t(trace.kv.size()); ++p) {
         const eval::AttentionMaps::Selectivity sel = (p + 1 == int64_t(trace.kv.size()) ? att : eval::projector_attention(*model, cams, trace, p)).selectivity();

@@ -23,13 +23,7 @@ AttentionMaps projector_attention(const model::ViGT& model, const model::CameraS
   q = permute(reshape(q, {Q, H, Dh}), {1, 0, 2});                                 // [H, Q, Dh]
   k = permute(reshape(k, {L, H, Dh}), {1, 2, 0});                                 // [H, Dh, L]
   Tensor s = matmul(q, k) * (1.0 / std::sqrt(double(Dh)));                         // [H, Q, L]
-  if (proj.routing_bias.defined()) {  // the learned routing prior, as the projector adds it
-    const int64_t patch = model.config.backbone.patch_size;
-    std::vector<model::CameraGrid> layout;
-    for (size_t c = 0; c < cams.images.size(); ++c)
-      layout.push_back({cams.slots.at(c), cams.images[c].size(1) / patch, cams.images[c].size(2) / patch});
-    s = s + proj.routing_scores({layout}, L);                                     // + [1, Q, L]
-  }
+  if (proj.routing_bias.defined()) s = s + proj.routing_scores({model.camera_grids(cams)}, L);  // the learned prior, + [1, Q, L]
   if (trace.key_padding_mask.defined()) {
     Tensor pad = unsqueeze(unsqueeze(select(trace.key_padding_mask, 0, 0), 0), 0);  // [1, 1, L]
     s = where(gt(to_dtype(pad, DType::f32), 0.5), full({}, -1e30), s);
