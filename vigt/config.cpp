@@ -85,6 +85,7 @@ ViGTConfig parse_config(const std::string& text, const std::string& source) {
   if (root.contains("camera_slot_embedding")) c.camera_slot_embedding = root["camera_slot_embedding"].get<bool>();
   if (root.contains("camera_slot_embedding_init_std")) c.camera_slot_embedding_init_std = root["camera_slot_embedding_init_std"].get<double>();
   if (root.contains("projector_routing_bias")) c.projector_routing_bias = root["projector_routing_bias"].get<bool>();
+  if (root.contains("occupancy_prior")) c.occupancy_prior = root["occupancy_prior"].get<double>();
   if (root.contains("projector_routing_bins")) c.projector_routing_bins = root["projector_routing_bins"].get<int64_t>();
   if (root.contains("vigt_hf_config")) {
     Reader r{root["vigt_hf_config"], source + ": vigt_hf_config", {}};
@@ -174,6 +175,7 @@ void ViGTConfig::validate(const std::string& source) const {
   auto fail = [&](const std::string& what) { throw std::runtime_error(source + ": " + what); };
   const BackboneConfig& b = backbone;
   if (!(b.pos_embed_init_std > 0 && b.pos_embed_init_std < 10)) fail("backbone pos_embed_init_std must be in (0, 10)");
+  if (!(occupancy_prior >= 0 && occupancy_prior < 1)) fail("occupancy_prior must be in [0, 1) (0: the default initialisation)");
   if (!(camera_slot_embedding_init_std > 0 && camera_slot_embedding_init_std < 10)) fail("camera_slot_embedding_init_std must be in (0, 10)");
   if (projector_routing_bins < 1 || projector_routing_bins > 64) fail("projector_routing_bins must be in [1, 64]");
   if (projector_routing_bias && camera_token_queries) fail("projector_routing_bias does not take camera_token_queries (the prior has no row for them)");

@@ -69,6 +69,11 @@ struct ViGTConfig {
   // the projectors' attention scores (BevProjector::routing_bias). Calibration-free: only the order.
   bool projector_routing_bias = false;
   int64_t projector_routing_bins = 8;  // across an image's width
+  // Not in the release: when > 0, the decoder's occupancy bias starts at logit(occupancy_prior) instead of
+  // PyTorch's default draw, so a fresh model predicts nearly empty space. Depth is rendered with the
+  // probability as the alpha of every 5 cm step, so a free-space probability of a few percent stops a
+  // ray within metres; BCE pulls it down only in proportion to itself (docs/learning.md, "fog").
+  double occupancy_prior = 0;
   std::string name = "paper";
 
   // Reads a config file (ours in configs/, or a fixture's config.json); unknown keys inside the

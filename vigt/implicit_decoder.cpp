@@ -1,5 +1,7 @@
 #include "vigt/implicit_decoder.h"
 
+#include <cmath>
+
 #include "autograd/ops/ops.h"
 #include "nn/init.h"
 
@@ -18,6 +20,8 @@ ImplicitDecoder::ImplicitDecoder(const ViGTConfig& c, Generator& gen) : roi_min(
   for (int64_t k = 0; k < c.implicit_num_blocks; ++k)
     residuals.push_back(register_module_at("occ_predictor.residuals." + std::to_string(k), std::make_shared<nn::ResidualFullyConnected>(Wd, gen)));
   occupancy = register_module_at("occ_predictor.occupancy", std::make_shared<nn::Linear>(Wd, 1, true, gen));
+  // After the default draw, so every other parameter keeps its initial value.
+  if (c.occupancy_prior > 0) nn::init::constant_(occupancy->bias, std::log(c.occupancy_prior / (1 - c.occupancy_prior)));
 }
 
 Tensor ImplicitDecoder::normalize_queries(const Tensor& queries) const {

@@ -165,6 +165,25 @@ TEST_CASE("model/camera-slot embedding: gradients reach exactly the slots in use
   CHECK_THROWS_WITH_AS(cfg.validate("f.json"), doctest::Contains("f.json: backbone pos_embed_init_std must be in (0, 10)"), std::runtime_error);
 }
 
+TEST_CASE("model/occupancy_prior sets only the decoder's occupancy bias, to logit(prior)") {
+  ViGTConfig cfg = ViGTConfig::from_file(config_path("micro"));
+  ViGT plain(cfg, 5);
+  cfg.occupancy_prior = 1e-3;
+  ViGT prior(cfg, 5);
+  const auto a = plain.named_parameters(), b = prior.named_parameters();
+  REQUIRE(a.size() == b.size());
+  for (size_t i = 0; i < a.size(); ++i) {
+    const bool is_bias = a[i].first == "model.decoder.occ_predictor.occupancy.bias";
+    CHECK_MESSAGE((to_vector(a[i].second) == to_vector(b[i].second)) != is_bias, a[i].first);
+  }
+  const std::vector<double> bias = to_vector(prior.decoder->occupancy->bias);
+  REQUIRE(bias.size() == 1);
+  CHECK(bias[0] == doctest::Approx(std::log(1e-3 / (1 - 1e-3))).epsilon(1e-6));  // f32 storage: ~1e-7 relative
+  CHECK(ViGTConfig::from_json_text("{\"occupancy_prior\": 0.01}", "p.json").occupancy_prior == 0.01);
+  cfg.occupancy_prior = 1.0;
+  CHECK_THROWS_WITH_AS(cfg.validate("p.json"), doctest::Contains("p.json: occupancy_prior must be in [0, 1)"), std::runtime_error);
+}
+
 TEST_CASE("model/the resampled position embedding is cached per grid size, only outside training, and follows the weights") {
   const ViGTConfig cfg = ViGTConfig::from_file(config_path("micro"));
   ViGT m(cfg, 2);
