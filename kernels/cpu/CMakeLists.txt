@@ -7,3 +7,6 @@ file(GLOB vigt_kernels_cpu_avx2 CONFIGURE_DEPENDS "${CMAKE_CURRENT_SOURCE_DIR}/*
 set_source_files_properties(${vigt_kernels_cpu_avx512} PROPERTIES
   COMPILE_OPTIONS "-mavx512f;-mavx512bw;-mavx512vl;-mavx512dq;-mfma;-mavx2")
 set_source_files_properties(${vigt_kernels_cpu_avx2} PROPERTIES COMPILE_OPTIONS "-mavx2;-mfma")
+# AdamW must round as PyTorch's unfused kernels do: GCC contracts vector a * b + c into an FMA, also
+# from separate intrinsics, unless told not to.
+set_property(SOURCE ${CMAKE_CURRENT_SOURCE_DIR}/adamw_avx512.cpp APPEND PROPERTY COMPILE_OPTIONS "-ffp-contract=off")

@@ -1,8 +1,12 @@
 // Derivation: docs/derivations/adamw.md
 #include "kernels/cpu/adamw.h"
 
+#include <algorithm>
 #include <cmath>
 #include <stdexcept>
+
+#include "kernels/cpu/adamw_internal.h"
+#include "kernels/cpu/cpu_features.h"
 
 namespace vigt::cpu {
 
@@ -25,20 +29,32 @@ void adamw_update(const AdamWStep& s, const Tensor& param, const Tensor& grad, c
   float* m = exp_avg.data<float>();
   float* v = exp_avg_sq.data<float>();
   const int64_t n = param.numel();
+  if (active_isa() == Isa::avx512) {
+    const adamw_detail::AdamWConstants c{decay, b1, one_minus_b1, b2, one_minus_b2, neg_step_size, bc2_sqrt, eps};
+    // Chunks of whole cache lines per thread; the split does not change any element's result.
+    constexpr int64_t kChunk = 16384;
+    const int64_t chunks = (n + kChunk - 1) / kChunk;
 #pragma omp parallel for schedule(static) if (n > 65536)
-  for (int64_t i = 0; i < n; ++i) {
-    // One rounding per PyTorch kernel call, in its order (no contraction into FMAs: the base
-    // library is built without -mfma and in ISO mode, where GCC does not contract).
-    float pi = p[i] * decay;
-    float mi = m[i] * b1;
-    mi = mi + one_minus_b1 * g[i];
-    float vi = v[i] * b2;
-    vi = vi + one_minus_b2 * g[i] * g[i];
-    const float denom = std::sqrt(vi) / bc2_sqrt + eps;
-    pi = pi + neg_step_size * mi / denom;
-    p[i] = pi;
-    m[i] = mi;
-    v[i] = vi;
+    for (int64_t k = 0; k < chunks; ++k) {
+      const int64_t i = k * kChunk, len = std::min(kChunk, n - i);
+      adamw_detail::update_avx512(c, p + i, g + i, m + i, v + i, len);
+    }
+  } else {
+#pragma omp parallel for schedule(static) if (n > 65536)
+    for (int64_t i = 0; i < n; ++i) {
+      // One rounding per PyTorch kernel call, in its order (no contraction into FMAs: the base
+      // library is built without -mfma and in ISO mode, where GCC does not contract).
+      float pi = p[i] * decay;
+      float mi = m[i] * b1;
+      mi = mi + one_minus_b1 * g[i];
+      float vi = v[i] * b2;
+      vi = vi + one_minus_b2 * g[i] * g[i];
+      const float denom = std::sqrt(vi) / bc2_sqrt + eps;
+      pi = pi + neg_step_size * mi / denom;
+      p[i] = pi;
+      m[i] = mi;
+      v[i] = vi;
+    }
   }
   param.bump_version();
   exp_avg.bump_version();

@@ -102,10 +102,16 @@ double sum_of_squares_typed(const T* p, int64_t n) {
   std::vector<double> partial(size_t(blocks), 0.0);
 #pragma omp parallel for schedule(static) if (n > 262144)
   for (int64_t b = 0; b < blocks; ++b) {
-    double s = 0;
-    const int64_t end = std::min(n, (b + 1) * kBlock);
-    for (int64_t i = b * kBlock; i < end; ++i) s += double(p[i]) * double(p[i]);
-    partial[size_t(b)] = s;
+    // Eight interleaved sums (lane j takes elements j, j + 8, ...), added in a fixed tree at the end:
+    // one serial chain of double adds ran at ~4 cycles an element, the gradient norm's whole cost.
+    // The same order on every ISA and thread count.
+    double lane[8] = {0, 0, 0, 0, 0, 0, 0, 0};
+    const int64_t begin = b * kBlock, end = std::min(n, begin + kBlock);
+    int64_t i = begin;
+    for (; i + 8 <= end; i += 8)
+      for (int j = 0; j < 8; ++j) lane[j] += double(p[i + j]) * double(p[i + j]);
+    for (int j = 0; i < end; ++i, ++j) lane[j] += double(p[i]) * double(p[i]);
+    partial[size_t(b)] = ((lane[0] + lane[4]) + (lane[2] + lane[6])) + ((lane[1] + lane[5]) + (lane[3] + lane[7]));
   }
   double total = 0;
   for (double s : partial) total += s;

@@ -5,8 +5,11 @@
 #include <set>
 
 #include "autograd/ops/ops.h"
+#include "kernels/cpu/adamw.h"
+#include "kernels/cpu/cpu_features.h"
 #include "nn/optim.h"
 #include "tests/shared_path.h"
+#include "tensor/random.h"
 #include "tensor/safetensors.h"
 
 using namespace vigt;
@@ -133,4 +136,31 @@ TEST_CASE("optim/clip_grad_norm scales to the max norm and reports the norm befo
   CHECK(to_vector(b.grad())[0] == doctest::Approx(0.8).epsilon(1e-5));
   b.set_grad(from_vector({NAN}, {1}));
   CHECK(std::isnan(nn::clip_grad_norm({a, b}, 1.0)));
+}
+
+TEST_CASE("optim/the AVX-512 AdamW update gives the portable loop's bits") {
+  if (cpu::detected_isa() < cpu::Isa::avx512) {
+    MESSAGE("skipped: this CPU has no AVX-512");
+    return;
+  }
+  // Sizes around the 16-lane tail and the 16384-element thread chunks; gradients spanning 1e-12..1e2 and
+  // second moments down to zero (sqrt(0), eps-dominated denominators) and up to 1e4.
+  for (const int64_t n : {int64_t(1), int64_t(15), int64_t(17), int64_t(16384), int64_t(70001), int64_t(200003)}) {
+    std::vector<Tensor> runs[2];
+    for (int isa = 0; isa < 2; ++isa) {
+      Generator g2{uint64_t(n)};
+      Tensor p = empty({n}), g = empty({n}), m = empty({n}), v = empty({n});
+      float *pp = p.data<float>(), *gp = g.data<float>(), *mp = m.data<float>(), *vp = v.data<float>();
+      for (int64_t i = 0; i < n; ++i) {
+        pp[i] = float(g2.next_double() * 2 - 1);
+        gp[i] = float((g2.next_double() * 2 - 1) * std::pow(10.0, g2.next_double() * 14 - 12));
+        mp[i] = float((g2.next_double() * 2 - 1) * 0.1);
+        vp[i] = i % 7 == 0 ? 0.0f : float(std::pow(10.0, g2.next_double() * 20 - 16));
+      }
+      cpu::IsaGuard guard(isa == 0 ? cpu::Isa::scalar : cpu::Isa::avx512);
+      for (int64_t t = 1; t <= 3; ++t) cpu::adamw_update({1e-3, 0.9, 0.999, 1e-8, t == 2 ? 0.0 : 0.05, t}, p, g, m, v);
+      runs[isa] = {p, m, v};
+    }
+    for (int k = 0; k < 3; ++k) CHECK_MESSAGE(to_vector(runs[0][k]) == to_vector(runs[1][k]), "n " << n << ", tensor " << k);
+  }
 }
