@@ -95,6 +95,44 @@ void check_same_shape(const char* op, std::initializer_list<const Tensor*> ts) {
       throw std::invalid_argument(std::string(op) + ": operand shapes " + shape_str(t->shape()) + " and " + shape_str(first.shape()) + " differ (broadcast with view::expand first)");
 }
 
+// Calls f(std::integral_constant<Op, op>{}) for the run-time op, so each loop below is compiled once
+// per op: the per-element switch disappears and the compiler vectorises the cheap ops (relu, add,
+// mul, ...), which the generic strided loop ran one element at a time.
+template <typename F>
+void with_unary(UnaryOp op, F&& f) {
+  using U = UnaryOp;
+  switch (op) {
+    case U::neg: return f(std::integral_constant<U, U::neg>{});
+    case U::exp: return f(std::integral_constant<U, U::exp>{});
+    case U::log: return f(std::integral_constant<U, U::log>{});
+    case U::sqrt: return f(std::integral_constant<U, U::sqrt>{});
+    case U::rsqrt: return f(std::integral_constant<U, U::rsqrt>{});
+    case U::abs: return f(std::integral_constant<U, U::abs>{});
+    case U::relu: return f(std::integral_constant<U, U::relu>{});
+    case U::gelu: return f(std::integral_constant<U, U::gelu>{});
+    case U::sigmoid: return f(std::integral_constant<U, U::sigmoid>{});
+    case U::tanh: return f(std::integral_constant<U, U::tanh>{});
+    case U::softplus: return f(std::integral_constant<U, U::softplus>{});
+    case U::sin: return f(std::integral_constant<U, U::sin>{});
+    case U::cos: return f(std::integral_constant<U, U::cos>{});
+    case U::square: return f(std::integral_constant<U, U::square>{});
+  }
+}
+
+template <typename F>
+void with_binary(BinaryOp op, F&& f) {
+  using B = BinaryOp;
+  switch (op) {
+    case B::add: return f(std::integral_constant<B, B::add>{});
+    case B::sub: return f(std::integral_constant<B, B::sub>{});
+    case B::mul: return f(std::integral_constant<B, B::mul>{});
+    case B::div: return f(std::integral_constant<B, B::div>{});
+    case B::pow: return f(std::integral_constant<B, B::pow>{});
+    case B::maximum: return f(std::integral_constant<B, B::maximum>{});
+    case B::minimum: return f(std::integral_constant<B, B::minimum>{});
+  }
+}
+
 }  // namespace
 
 const char* unary_name(UnaryOp op) {
@@ -120,11 +158,18 @@ void unary(UnaryOp op, const Tensor& x, const Tensor& out) {
     return;
   }
   VIGT_DISPATCH_FLOATING(x.dtype(), unary_name(op), [&] {
-    for_each_strided(out.shape(), {&out.strides(), &x.strides()}, std::tuple<scalar_t*, scalar_t*>{out.data<scalar_t>(), x.data<scalar_t>()},
-                     [op](auto p, int64_t n, auto s) {
-                       auto [o, a] = p;
-                       for (int64_t i = 0; i < n; ++i) o[i * s[0]] = Unary<scalar_t>::forward(op, a[i * s[1]]);
-                     });
+    with_unary(op, [&](auto k) {
+      for_each_strided(out.shape(), {&out.strides(), &x.strides()}, std::tuple<scalar_t*, scalar_t*>{out.data<scalar_t>(), x.data<scalar_t>()},
+                       [k](auto p, int64_t n, auto s) {
+                         constexpr UnaryOp Op = decltype(k)::value;
+                         auto [o, a] = p;
+                         if (s[0] == 1 && s[1] == 1) {
+                           for (int64_t i = 0; i < n; ++i) o[i] = Unary<scalar_t>::forward(Op, a[i]);
+                         } else {
+                           for (int64_t i = 0; i < n; ++i) o[i * s[0]] = Unary<scalar_t>::forward(Op, a[i * s[1]]);
+                         }
+                       });
+    });
   });
 }
 
@@ -142,32 +187,47 @@ void unary_backward(UnaryOp op, const Tensor& grad_y, const Tensor& x, const Ten
     return;
   }
   VIGT_DISPATCH_FLOATING(x.dtype(), unary_name(op), [&] {
-    for_each_strided(grad_x.shape(), {&grad_x.strides(), &grad_y.strides(), &x.strides(), &y.strides()},
-                     std::tuple<scalar_t*, scalar_t*, scalar_t*, scalar_t*>{grad_x.data<scalar_t>(), grad_y.data<scalar_t>(), x.data<scalar_t>(), y.data<scalar_t>()},
-                     [op](auto p, int64_t n, auto s) {
-                       auto [gx, gy, xv, yv] = p;
-                       for (int64_t i = 0; i < n; ++i)
-                         gx[i * s[0]] = gy[i * s[1]] * Unary<scalar_t>::derivative(op, xv[i * s[2]], yv[i * s[3]]);
-                     });
+    with_unary(op, [&](auto k) {
+      for_each_strided(grad_x.shape(), {&grad_x.strides(), &grad_y.strides(), &x.strides(), &y.strides()},
+                       std::tuple<scalar_t*, scalar_t*, scalar_t*, scalar_t*>{grad_x.data<scalar_t>(), grad_y.data<scalar_t>(), x.data<scalar_t>(), y.data<scalar_t>()},
+                       [k](auto p, int64_t n, auto s) {
+                         constexpr UnaryOp Op = decltype(k)::value;
+                         auto [gx, gy, xv, yv] = p;
+                         if (s[0] == 1 && s[1] == 1 && s[2] == 1 && s[3] == 1) {
+                           for (int64_t i = 0; i < n; ++i) gx[i] = gy[i] * Unary<scalar_t>::derivative(Op, xv[i], yv[i]);
+                         } else {
+                           for (int64_t i = 0; i < n; ++i)
+                             gx[i * s[0]] = gy[i * s[1]] * Unary<scalar_t>::derivative(Op, xv[i * s[2]], yv[i * s[3]]);
+                         }
+                       });
+    });
   });
 }
 
 void binary(BinaryOp op, const Tensor& a, const Tensor& b, const Tensor& out) {
   check_same_shape(binary_name(op), {&a, &b, &out});
   VIGT_DISPATCH_FLOATING(out.dtype(), binary_name(op), [&] {
-    for_each_strided(out.shape(), {&out.strides(), &a.strides(), &b.strides()},
-                     std::tuple<scalar_t*, scalar_t*, scalar_t*>{out.data<scalar_t>(), a.data<scalar_t>(), b.data<scalar_t>()},
-                     [op](auto p, int64_t n, auto s) {
-                       auto [o, x, y] = p;
-                       // The common cases get their own loops so the compiler vectorises them.
-                       if (s[0] == 1 && s[1] == 1 && s[2] == 1 && op == BinaryOp::add) {
-                         for (int64_t i = 0; i < n; ++i) o[i] = x[i] + y[i];
-                       } else if (s[0] == 1 && s[1] == 1 && s[2] == 1 && op == BinaryOp::mul) {
-                         for (int64_t i = 0; i < n; ++i) o[i] = x[i] * y[i];
-                       } else {
-                         for (int64_t i = 0; i < n; ++i) o[i * s[0]] = binary_value(op, x[i * s[1]], y[i * s[2]]);
-                       }
-                     });
+    with_binary(op, [&](auto k) {
+      for_each_strided(out.shape(), {&out.strides(), &a.strides(), &b.strides()},
+                       std::tuple<scalar_t*, scalar_t*, scalar_t*>{out.data<scalar_t>(), a.data<scalar_t>(), b.data<scalar_t>()},
+                       [k](auto p, int64_t n, auto s) {
+                         constexpr BinaryOp Op = decltype(k)::value;
+                         auto [o, x, y] = p;
+                         // Unit strides, and one operand broadcast along the run (a scalar, a bias column):
+                         // their own loops, which the compiler vectorises.
+                         if (s[0] == 1 && s[1] == 1 && s[2] == 1) {
+                           for (int64_t i = 0; i < n; ++i) o[i] = binary_value(Op, x[i], y[i]);
+                         } else if (s[0] == 1 && s[1] == 1 && s[2] == 0) {
+                           const scalar_t c = y[0];
+                           for (int64_t i = 0; i < n; ++i) o[i] = binary_value(Op, x[i], c);
+                         } else if (s[0] == 1 && s[1] == 0 && s[2] == 1) {
+                           const scalar_t c = x[0];
+                           for (int64_t i = 0; i < n; ++i) o[i] = binary_value(Op, c, y[i]);
+                         } else {
+                           for (int64_t i = 0; i < n; ++i) o[i * s[0]] = binary_value(Op, x[i * s[1]], y[i * s[2]]);
+                         }
+                       });
+    });
   });
 }
 
