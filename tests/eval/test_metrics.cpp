@@ -34,6 +34,16 @@ TEST_CASE("metrics/absrel: hand-made ranges") {
   CHECK(used == 3);
 }
 
+TEST_CASE("metrics/depth bias: the fractions of rays rendered short and long") {
+  // 7 < 0.8 x 10 (short), 8.5 and 11.5 inside the band, 13 > 1.2 x 10 (long), 0.1 at a 0.5 m range skipped,
+  // NaN skipped: 1 short and 1 long of 4 scored.
+  const std::vector<float> pred = {7, 8.5f, 11.5f, 13, 0.1f, NAN}, gt = {10, 10, 10, 10, 0.5f, 10};
+  const DepthBias b = depth_bias(pred.data(), gt.data(), 6, 1.0);
+  CHECK(b.short_fraction == doctest::Approx(0.25));
+  CHECK(b.long_fraction == doctest::Approx(0.25));
+  CHECK(std::isnan(depth_bias(pred.data(), gt.data(), 0).short_fraction));
+}
+
 TEST_CASE("metrics/voxels: F1 and IoU of hand-made grids inside a mask") {
   //          v0 v1 v2 v3 v4 v5 v6
   // pred      1  1  0  1  0  1  1

@@ -115,6 +115,7 @@ FrameMetrics evaluate_frame(const eval::LogitField& field, const data::Frame& fr
   m.rays = n;
   m.mean_opacity = opacity.mean();
   m.absrel = eval::abs_rel(rr.depth.data(), gt_range.data(), n, opt.min_range);
+  m.depth_bias = eval::depth_bias(rr.depth.data(), gt_range.data(), n, opt.min_range);
   m.chamfer = eval::chamfer_distance(pred_pts.data(), n, gt_pts.data(), n);
   // Ground height: the synthetic GT's surface, else from the ground-class voxels, else z = 0.
   std::vector<float> gh;
@@ -248,6 +249,8 @@ void Aggregate::add(const FrameMetrics& m) {
   chamfer_visible.add(m.chamfer_visible.chamfer);
   if (m.rays > 0) visible_fraction.add(double(m.visible_rays) / double(m.rays));
   opacity.add(m.mean_opacity);
+  rays_short.add(m.depth_bias.short_fraction);
+  rays_long.add(m.depth_bias.long_fraction);
   if (m.has_voxels) {
     ++voxel_frames;
     f1.add(m.voxels.f1());
@@ -289,7 +292,8 @@ std::string format_tables(const EvalReport& r, const std::string& method) {
   cols.push_back({"overall", &r.overall});
   const size_t mw = std::max<size_t>(12, method.size() + 2);
   os << "Table 2 (pointmap estimation): AbsRel and CD (m) along LiDAR rays, per rig family\n"
-     << "(all in-ROI rays; objects: returns >= 0.6 m above the ground; visible: returns inside a camera image)\n";
+     << "(all in-ROI rays; objects: returns >= 0.6 m above the ground; visible: returns inside a camera image;\n"
+     << " short/long: the fractions of all rays rendered shorter than 0.8x / longer than 1.2x their range)\n";
   os << pad("Method", mw);
   for (const auto& c : cols) os << " | " << pad(c.first, 17);
   os << "\n" << pad("", mw);
@@ -300,6 +304,8 @@ std::string format_tables(const EvalReport& r, const std::string& method) {
   for (const auto& c : cols) os << " | " << rpad(num(c.second->absrel_object.mean(), 3), 6) << "  " << rpad(num(c.second->chamfer_object.mean(), 3), 7) << "  ";
   os << "\n" << pad("  visible", mw);
   for (const auto& c : cols) os << " | " << rpad(num(c.second->absrel_visible.mean(), 3), 6) << "  " << rpad(num(c.second->chamfer_visible.mean(), 3), 7) << "  ";
+  os << "\n" << pad("  short/long", mw);  // the fractions of rays rendered short / long (eval::depth_bias)
+  for (const auto& c : cols) os << " | " << rpad(num(c.second->rays_short.mean(), 3), 6) << "  " << rpad(num(c.second->rays_long.mean(), 3), 7) << "  ";
   os << "\n" << pad("  frames", mw);
   for (const auto& c : cols) os << " | " << pad(std::to_string(c.second->frames), 17);
   os << "\n\nTable 1 (binary occupancy inside mask_camera): per-frame mean F1 / IoU (pooled in brackets)\n";
@@ -348,6 +354,8 @@ std::string report_json(const EvalReport& r, bool include_frames) {
   put("chamfer_visible", [](const Aggregate& a) { return a.chamfer_visible.mean(); });
   put("visible_fraction", [](const Aggregate& a) { return a.visible_fraction.mean(); });
   put("mean_opacity", [](const Aggregate& a) { return a.opacity.mean(); });
+  put("rays_short", [](const Aggregate& a) { return a.rays_short.mean(); });
+  put("rays_long", [](const Aggregate& a) { return a.rays_long.mean(); });
   put("frames", [](const Aggregate& a) { return double(a.frames); });
   if (include_frames) {
     nlohmann::json rows = nlohmann::json::array();
@@ -357,6 +365,7 @@ std::string report_json(const EvalReport& r, bool include_frames) {
                       {"absrel_object", jnum(m.absrel_object)}, {"chamfer_object", jnum(m.chamfer_object.chamfer)},
                       {"visible_rays", m.visible_rays}, {"absrel_visible", jnum(m.absrel_visible)},
                       {"chamfer_visible", jnum(m.chamfer_visible.chamfer)},
+                      {"rays_short", jnum(m.depth_bias.short_fraction)}, {"rays_long", jnum(m.depth_bias.long_fraction)},
                       {"f1", m.has_voxels ? jnum(m.voxels.f1()) : nullptr}, {"iou", m.has_voxels ? jnum(m.voxels.iou()) : nullptr},
                       {"f1_nonground", m.has_voxels ? jnum(m.voxels_nonground.f1()) : nullptr},
                       {"iou_nonground", m.has_voxels ? jnum(m.voxels_nonground.iou()) : nullptr},

@@ -37,6 +37,7 @@ struct FrameMetrics {
   double absrel_visible = eval::kNaN;
   eval::ChamferResult chamfer_visible;
   double mean_opacity = eval::kNaN;  // health: mean accumulated opacity of the scored rays
+  eval::DepthBias depth_bias;         // health: fractions of the scored rays rendered < 0.8x / > 1.2x their range
   bool has_voxels = false;
   eval::VoxelCounts voxels, voxels_nonground;  // inside mask_camera (minus the ego box)
   int64_t queries = 0;
@@ -94,7 +95,7 @@ class EvalSource {
 struct Aggregate {
   int64_t frames = 0, voxel_frames = 0;
   eval::RunningMean absrel, chamfer, accuracy, completeness, absrel_object, chamfer_object, opacity;
-  eval::RunningMean absrel_visible, chamfer_visible, visible_fraction;
+  eval::RunningMean absrel_visible, chamfer_visible, visible_fraction, rays_short, rays_long;
   eval::RunningMean f1, iou, f1_nonground, iou_nonground;
   eval::VoxelCounts pooled, pooled_nonground;
   void add(const FrameMetrics& m);
@@ -112,7 +113,7 @@ struct EvalReport {
 std::string format_tables(const EvalReport& report, const std::string& method);
 // JSON: {"absrel": {"overall": x, "<family>": y, ...}, "chamfer": ..., "f1", "iou", "f1_nonground",
 // "iou_nonground", "absrel_object", "chamfer_object", "absrel_visible", "chamfer_visible",
-// "visible_fraction", pooled variants, counts, per-frame rows}.
+// "visible_fraction", "rays_short", "rays_long", pooled variants, counts, per-frame rows}.
 std::string report_json(const EvalReport& report, bool include_frames);
 
 // Loads weights (a vigt-train checkpoint, a folder of them: newest, or official-key safetensors)

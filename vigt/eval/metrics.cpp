@@ -22,6 +22,20 @@ double abs_rel(const float* pred, const float* gt, int64_t n, double min_range, 
   return k ? sum / double(k) : kNaN;
 }
 
+DepthBias depth_bias(const float* pred, const float* gt, int64_t n, double min_range) {
+  int64_t k = 0, short_rays = 0, long_rays = 0;
+  for (int64_t i = 0; i < n; ++i) {
+    const double g = gt[i], p = pred[i];
+    if (!std::isfinite(g) || !std::isfinite(p) || g < min_range) continue;  // as abs_rel
+    short_rays += p < 0.8 * g;
+    long_rays += p > 1.2 * g;
+    ++k;
+  }
+  DepthBias b;
+  if (k) b.short_fraction = double(short_rays) / double(k), b.long_fraction = double(long_rays) / double(k);
+  return b;
+}
+
 namespace {
 
 struct Cloud {

@@ -20,6 +20,15 @@ constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
 // how many were scored. NaN when none is.
 double abs_rel(const float* pred, const float* gt, int64_t n, double min_range = 1.0, int64_t* used = nullptr);
 
+// Which way AbsRel's errors go, over the rays abs_rel scores: the fraction rendered shorter than
+// 0.8 x their LiDAR range and the fraction longer than 1.2 x. A model whose free space is not empty
+// enough stops its rays early (depth is rendered with the occupancy as each 5 cm step's alpha):
+// many short rays and no long ones. NaN when no ray is scored.
+struct DepthBias {
+  double short_fraction = kNaN, long_fraction = kNaN;
+};
+DepthBias depth_bias(const float* pred, const float* gt, int64_t n, double min_range = 1.0);
+
 struct ChamferResult {
   double accuracy = kNaN;      // mean over predicted points of the distance to the nearest GT point (m)
   double completeness = kNaN;  // mean over GT points of the distance to the nearest prediction (m)
