@@ -43,7 +43,7 @@ void adamw_update(const AdamWStep& s, const Tensor& param, const Tensor& grad, c
 #pragma omp parallel for schedule(static) if (n > 65536)
     for (int64_t i = 0; i < n; ++i) {
       // One rounding per PyTorch kernel call, in its order (no contraction into FMAs: the base
-      // library is built without -mfma and in ISO mode, where GCC does not contract).
+      // library is built without -mfma, so there is no FMA instruction to contract into).
       float pi = p[i] * decay;
       float mi = m[i] * b1;
       mi = mi + one_minus_b1 * g[i];
