@@ -2,8 +2,8 @@
 // Built with -mavx512f ... -mfma (kernels/cpu/CMakeLists.txt); called only when active_isa() is avx512.
 //
 // Why: the portable loop does not vectorise (sqrtf may set errno, so GCC keeps it scalar): a scalar
-// sqrt and two divisions per element, ~20 ms a step for the tiny model's 5.2M parameters, where the
-// pass over its 7 x 4 bytes an element should take ~5 ms at DRAM bandwidth. 16 lanes a vector; one
+// sqrt and two divisions per element, ~18 ms a step for the tiny model's 5.2M parameters, where a
+// memory pass over their 7 x 4 bytes an element takes a few ms (bench/NOTES.md). 16 lanes a vector; one
 // rounding per operation, never fused: -mfma is on for this file and GCC contracts a * b + c into an FMA
 // even across separate intrinsics, so the file is built with -ffp-contract=off (CMakeLists.txt); the
 // tests compare with the portable loop bitwise.

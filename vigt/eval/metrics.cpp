@@ -9,12 +9,19 @@
 
 namespace vigt::eval {
 
+namespace {
+
+// The rays AbsRel and its depth bias score: finite values and a range of at least min_range.
+bool scored_ray(double pred, double gt, double min_range) { return std::isfinite(gt) && std::isfinite(pred) && gt >= min_range; }
+
+}  // namespace
+
 double abs_rel(const float* pred, const float* gt, int64_t n, double min_range, int64_t* used) {
   double sum = 0;
   int64_t k = 0;
   for (int64_t i = 0; i < n; ++i) {
     const double g = gt[i], p = pred[i];
-    if (!std::isfinite(g) || !std::isfinite(p) || g < min_range) continue;
+    if (!scored_ray(p, g, min_range)) continue;
     sum += std::abs(p - g) / g;
     ++k;
   }
@@ -26,7 +33,7 @@ DepthBias depth_bias(const float* pred, const float* gt, int64_t n, double min_r
   int64_t k = 0, short_rays = 0, long_rays = 0;
   for (int64_t i = 0; i < n; ++i) {
     const double g = gt[i], p = pred[i];
-    if (!std::isfinite(g) || !std::isfinite(p) || g < min_range) continue;  // as abs_rel
+    if (!scored_ray(p, g, min_range)) continue;
     short_rays += p < 0.8 * g;
     long_rays += p > 1.2 * g;
     ++k;
