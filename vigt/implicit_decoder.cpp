@@ -49,23 +49,29 @@ Tensor ImplicitDecoder::forward(const Tensor& bev, const Tensor& queries, Decode
   Tensor qn = normalize_queries(queries);                                  // [B, N, 3]
   Tensor zq = sample(bev, narrow(qn, 2, 0, 2));                            // [B, N, F]
   Tensor h = q_projection->forward(qn) + zq_projection->forward(zq);       // [B, N, W]
-  h = dq_block->forward(h);                                                // [B, N, W]
-  Tensor dq = dq_head->forward(h);                                         // [B, N, 2]
+  // dq_predictor: one ResFC block, then the offset head (no bias, no ReLU before it), fused
+  // (autograd/ops/residual_fc_stack.h: the same values as dq_head(dq_block(h))).
+  Tensor dq = residual_fc_stack(h, Tensor(), dq_block->fc1->weight, dq_block->fc1->bias, dq_block->fc2->weight,
+                                dq_block->fc2->bias, dq_head->weight, Tensor(), /*relu_head=*/false);  // [B, N, 2]
   if (trace) trace->dq = dq;
   Tensor zr = sample(bev, narrow(qn, 2, 0, 2) + dq);                       // [B, N, F] (not clamped: border padding)
   Tensor f = concat({zq, zr}, 2);                                          // [B, N, 2F]
   Tensor net = query_projection->forward(qn);                              // [B, N, W]
   // The blocks' feature projections all read f: as one product f reads once (and under BF16 autocast is
   // cast once) instead of once per block; block k adds its own W columns. Same sums as five products.
-  std::vector<Tensor> weights, biases;
-  for (const auto& p : feature_projections) weights.push_back(p->weight), biases.push_back(p->bias);
-  Tensor projected = linear(f, concat(weights, 0), concat(biases, 0));    // [B, N, blocks*W]
-  const int64_t W = net.size(2);
-  for (size_t k = 0; k < feature_projections.size(); ++k) {
-    net = net + narrow(projected, 2, int64_t(k) * W, W);                  // [B, N, W]
-    net = residuals[k]->forward(net);                                      // [B, N, W]
+  std::vector<Tensor> proj_w, proj_b, fc1_w, fc1_b, fc2_w, fc2_b;
+  for (const auto& p : feature_projections) proj_w.push_back(p->weight), proj_b.push_back(p->bias);
+  for (const auto& r : residuals) {
+    fc1_w.push_back(r->fc1->weight), fc1_b.push_back(r->fc1->bias);
+    fc2_w.push_back(r->fc2->weight), fc2_b.push_back(r->fc2->bias);
   }
-  return select(occupancy->forward(relu(net)), 2, 0);                      // [B, N]
+  Tensor projected = linear(f, concat(proj_w, 0), concat(proj_b, 0));    // [B, N, blocks*W]
+  // The occupancy predictor's blocks and head in one op: for each block k, net = residuals[k](net +
+  // projected[..., kW:(k+1)W]); then occupancy(relu(net)). The [B, N, W] activations between its 21
+  // layers stay inside the kernel.
+  Tensor logits = residual_fc_stack(net, projected, concat(fc1_w, 0), concat(fc1_b, 0), concat(fc2_w, 0), concat(fc2_b, 0),
+                                    occupancy->weight, occupancy->bias, /*relu_head=*/true);  // [B, N, 1]
+  return select(logits, 2, 0);                                             // [B, N]
 }
 
 }  // namespace vigt::model

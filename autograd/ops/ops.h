@@ -13,6 +13,7 @@
 #include "autograd/ops/loss.h"
 #include "autograd/ops/norm.h"
 #include "autograd/ops/reduce.h"
+#include "autograd/ops/residual_fc_stack.h"
 #include "autograd/ops/resize.h"
 #include "autograd/ops/softmax.h"
 #include "autograd/ops/view_ops.h"

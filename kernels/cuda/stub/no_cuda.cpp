@@ -13,6 +13,7 @@
 #include "kernels/cuda/linalg.h"
 #include "kernels/cuda/loss.h"
 #include "kernels/cuda/reduce.h"
+#include "kernels/cuda/residual_fc_stack.h"
 #include "kernels/cuda/resize.h"
 #include "kernels/cuda/runtime.h"
 #include "kernels/cuda/workspace.h"
@@ -71,6 +72,16 @@ void log_softmax_backward(const Tensor&, const Tensor&, int64_t, const Tensor&) 
 void layer_norm_forward(const Tensor&, const Tensor&, const Tensor&, double, const Tensor&, const Tensor&, const Tensor&) { no_cuda("layer_norm"); }
 void layer_norm_backward(const Tensor&, const Tensor&, const Tensor&, const Tensor&, const Tensor&, const Tensor&, const Tensor&, const Tensor&) {
   no_cuda("layer_norm_backward");
+}
+
+void residual_fc_stack_forward(const Tensor&, const Tensor&, const Tensor&, const Tensor&, const Tensor&, const Tensor&, const Tensor&,
+                               const Tensor&, bool, const Tensor&) {
+  no_cuda("residual_fc_stack");
+}
+void residual_fc_stack_backward(const Tensor&, const Tensor&, const Tensor&, const Tensor&, const Tensor&, const Tensor&, const Tensor&,
+                                const Tensor&, const Tensor&, bool, const Tensor&, const Tensor&, const Tensor&, const Tensor&,
+                                const Tensor&, const Tensor&, const Tensor&, const Tensor&) {
+  no_cuda("residual_fc_stack_backward");
 }
 
 void check_indices(const Tensor&, int64_t, const char*) { no_cuda("check_indices"); }

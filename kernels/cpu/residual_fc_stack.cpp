@@ -1,0 +1,232 @@
+// The fused ResNet-FC stack's driver: operand checks, the row-block loops over OpenMP threads, the
+// weight-gradient groups and their reduction (formulas and the determinism argument in
+// residual_fc_stack.h; the per-block algorithm in residual_fc_stack_internal.h).
+#include "kernels/cpu/residual_fc_stack.h"
+
+#include <omp.h>
+
+#include <algorithm>
+#include <string>
+#include <type_traits>
+
+#include "kernels/cpu/cpu_features.h"
+#include "kernels/cpu/residual_fc_stack_internal.h"
+
+namespace vigt::cpu {
+
+namespace {
+
+using namespace residual_fc_stack_detail;
+
+[[noreturn]] void fail(const std::string& what) { throw std::invalid_argument("kernels/cpu/residual_fc_stack.cpp: " + what); }
+
+template <typename T>
+struct PortableProduct {
+  static void run(int64_t P, int64_t J, int64_t W, const T* a, int64_t sp, int64_t sj, const T* b, const T* bias,
+                  bool accumulate, T* c) {
+    for (int64_t p = 0; p < P; ++p) {
+      T* cr = c + p * W;
+      if (!accumulate)
+        for (int64_t w = 0; w < W; ++w) cr[w] = bias ? bias[w] : T(0);
+      for (int64_t j = 0; j < J; ++j) {
+        const T s = a[p * sp + j * sj];
+        const T* br = b + j * W;
+        for (int64_t w = 0; w < W; ++w) cr[w] += s * br[w];
+      }
+    }
+  }
+};
+
+void check(const Tensor& t, const Shape& shape, DType dtype, const char* what, bool optional = false) {
+  if (!t.defined()) {
+    if (optional) return;
+    fail(std::string(what) + " is missing");
+  }
+  if (t.shape() != shape) fail(std::string(what) + " has shape " + shape_str(t.shape()) + ", expected " + shape_str(shape));
+  if (t.dtype() != dtype) fail(std::string(what) + " is " + dtype_name(t.dtype()) + ", expected " + dtype_name(dtype));
+  if (t.device() != Device::cpu) fail(std::string(what) + " is not a CPU tensor");
+  if (!t.is_contiguous()) fail(std::string(what) + " must be contiguous");
+}
+
+// Checks the operands (x0 may have any leading dims: rows = numel / W) and views them as pointers.
+template <typename T>
+Operands<T> operands(const Tensor& x0, const Tensor& adds, const Tensor& w1, const Tensor& b1, const Tensor& w2,
+                     const Tensor& b2, const Tensor& head_w, const Tensor& head_b, bool relu_head) {
+  if (!w1.defined() || w1.dim() != 2 || !head_w.defined() || head_w.dim() != 2) fail("w1 [K*W, W] and head_w [O, W] are required");
+  Operands<T> o;
+  o.width = w1.shape()[1];
+  o.blocks = o.width > 0 ? w1.shape()[0] / o.width : 0;
+  o.outputs = head_w.shape()[0];
+  if (o.width <= 0 || o.blocks <= 0 || o.blocks * o.width != w1.shape()[0])
+    fail("w1 " + shape_str(w1.shape()) + " is not [K*W, W] with K >= 1");
+  const DType dt = x0.dtype();
+  const int64_t W = o.width, KW = o.blocks * W;
+  if (x0.dim() < 1 || x0.shape().back() != W) fail("x0 " + shape_str(x0.shape()) + " must end in the width " + std::to_string(W));
+  check(x0, x0.shape(), dt, "x0");
+  o.rows = x0.numel() / W;
+  Shape adds_shape = x0.shape();
+  adds_shape.back() = KW;
+  check(adds, adds_shape, dt, "adds", true);
+  check(w1, {KW, W}, dt, "w1");
+  check(b1, {KW}, dt, "b1");
+  check(w2, {KW, W}, dt, "w2");
+  check(b2, {KW}, dt, "b2");
+  check(head_w, {o.outputs, W}, dt, "head_w");
+  check(head_b, {o.outputs}, dt, "head_b", true);
+  o.relu_head = relu_head;
+  o.x0 = x0.data<T>();
+  o.adds = adds.defined() ? adds.data<T>() : nullptr;
+  o.w1 = w1.data<T>();
+  o.b1 = b1.data<T>();
+  o.w2 = w2.data<T>();
+  o.b2 = b2.data<T>();
+  o.head_w = head_w.data<T>();
+  o.head_b = head_b.defined() ? head_b.data<T>() : nullptr;
+  return o;
+}
+
+// The forward's B operands: wt[k][j][o] = w[kW + o][j], made once per call (K*W*W elements each).
+template <typename T>
+Tensor transposed_blocks(const T* w, int64_t K, int64_t W, DType dtype) {
+  Tensor t = empty({K, W, W}, dtype);
+  T* d = t.data<T>();
+  for (int64_t k = 0; k < K; ++k)
+    for (int64_t o = 0; o < W; ++o)
+      for (int64_t j = 0; j < W; ++j) d[(k * W + j) * W + o] = w[(k * W + o) * W + j];
+  return t;
+}
+
+template <typename T>
+bool use_avx512(const Operands<T>& o) {
+  if constexpr (std::is_same_v<T, float>) return active_isa() == Isa::avx512 && residual_fc_stack_detail::avx512_supports_width(o.width);
+  return false;
+}
+
+int threads_for(int64_t items) { return int(std::max<int64_t>(1, std::min<int64_t>(items, omp_get_max_threads()))); }
+
+template <typename T>
+void forward_typed(Operands<T> o, T* y) {
+  const Tensor w1t = transposed_blocks(o.w1, o.blocks, o.width, dtype_of<T>::value);
+  const Tensor w2t = transposed_blocks(o.w2, o.blocks, o.width, dtype_of<T>::value);
+  o.w1t = w1t.data<T>();
+  o.w2t = w2t.data<T>();
+  const int64_t nblocks = (o.rows + kBlockRows - 1) / kBlockRows;
+  const int threads = omp_in_parallel() ? 1 : threads_for(nblocks);
+  const int64_t per_thread = forward_scratch(o.width);
+  Tensor scratch = empty({threads, per_thread}, dtype_of<T>::value);
+  const bool simd = use_avx512(o);
+#pragma omp parallel num_threads(threads)
+  {
+    T* s = scratch.data<T>() + omp_get_thread_num() * per_thread;
+#pragma omp for schedule(static)
+    for (int64_t b = 0; b < nblocks; ++b) {
+      const int64_t r0 = b * kBlockRows, n = std::min(kBlockRows, o.rows - r0);
+      if constexpr (std::is_same_v<T, float>)
+        if (simd) { forward_rows_avx512(o, r0, n, s, y); continue; }
+      RowBlock<T, PortableProduct<T>>::forward(o, r0, n, s, y);
+    }
+  }
+}
+
+template <typename T>
+void backward_typed(Operands<T> o, const T* gy, T* g_x0, T* g_adds, T* const weight_grads[6]) {
+  const int64_t W = o.width, K = o.blocks, O = o.outputs;
+  const Tensor w1t = transposed_blocks(o.w1, K, W, dtype_of<T>::value);
+  const Tensor w2t = transposed_blocks(o.w2, K, W, dtype_of<T>::value);
+  o.w1t = w1t.data<T>();
+  o.w2t = w2t.data<T>();
+  // Groups: a function of M alone (residual_fc_stack.h), each a whole number of row blocks.
+  const int64_t nblocks = (o.rows + kBlockRows - 1) / kBlockRows;
+  const int64_t wanted = std::max<int64_t>(1, std::min(kMaxGroups, (o.rows + kGroupRows - 1) / kGroupRows));
+  const int64_t blocks_per_group = std::max<int64_t>(1, (nblocks + wanted - 1) / wanted);
+  const int64_t groups = std::max<int64_t>(1, (nblocks + blocks_per_group - 1) / blocks_per_group);
+  const int64_t P = partial_size(W, K, O);
+  Tensor partials = zeros({groups, P}, dtype_of<T>::value);
+  const int threads = omp_in_parallel() ? 1 : threads_for(groups);
+  const int64_t per_thread = backward_scratch(W, K);
+  Tensor scratch = empty({threads, per_thread}, dtype_of<T>::value);
+  const bool simd = use_avx512(o);
+#pragma omp parallel num_threads(threads)
+  {
+    T* s = scratch.data<T>() + omp_get_thread_num() * per_thread;
+#pragma omp for schedule(dynamic, 1)
+    for (int64_t g = 0; g < groups; ++g) {
+      T* partial = partials.data<T>() + g * P;
+      for (int64_t b = g * blocks_per_group; b < std::min(nblocks, (g + 1) * blocks_per_group); ++b) {
+        const int64_t r0 = b * kBlockRows, n = std::min(kBlockRows, o.rows - r0);
+        if constexpr (std::is_same_v<T, float>)
+          if (simd) { backward_rows_avx512(o, gy, r0, n, s, g_x0, g_adds, partial); continue; }
+        RowBlock<T, PortableProduct<T>>::backward(o, gy, r0, n, s, g_x0, g_adds, partial);
+      }
+    }
+  }
+  // The partials in group order, in double: [dW1][db1][dW2][db2][dWh][dbh].
+  const int64_t sizes[6] = {K * W * W, K * W, K * W * W, K * W, O * W, O};
+  const T* part = partials.data<T>();
+  int64_t offset = 0;
+  for (int i = 0; i < 6; ++i) {
+    if (T* out = weight_grads[i]) {
+      for (int64_t e = 0; e < sizes[i]; ++e) {
+        double sum = 0;
+        for (int64_t g = 0; g < groups; ++g) sum += double(part[g * P + offset + e]);
+        out[e] = T(sum);
+      }
+    }
+    offset += sizes[i];
+  }
+}
+
+template <typename T>
+T* ptr(const Tensor& t) { return t.defined() ? t.data<T>() : nullptr; }
+
+Shape output_shape(const Tensor& x0, int64_t outputs) {  // x0's leading dims, then O
+  Shape s = x0.shape();
+  s.back() = outputs;
+  return s;
+}
+
+}  // namespace
+
+void residual_fc_stack_forward(const Tensor& x0, const Tensor& adds, const Tensor& w1, const Tensor& b1,
+                               const Tensor& w2, const Tensor& b2, const Tensor& head_w, const Tensor& head_b,
+                               bool relu_head, const Tensor& y) {
+  if (x0.dtype() != DType::f32 && x0.dtype() != DType::f64) fail("expected f32 or f64, got " + std::string(dtype_name(x0.dtype())));
+  if (x0.dtype() == DType::f32) {
+    const auto o = operands<float>(x0, adds, w1, b1, w2, b2, head_w, head_b, relu_head);
+    check(y, output_shape(x0, o.outputs), DType::f32, "y");
+    forward_typed(o, y.data<float>());
+  } else {
+    const auto o = operands<double>(x0, adds, w1, b1, w2, b2, head_w, head_b, relu_head);
+    check(y, output_shape(x0, o.outputs), DType::f64, "y");
+    forward_typed(o, y.data<double>());
+  }
+}
+
+void residual_fc_stack_backward(const Tensor& gy, const Tensor& x0, const Tensor& adds, const Tensor& w1,
+                                const Tensor& b1, const Tensor& w2, const Tensor& b2, const Tensor& head_w,
+                                const Tensor& head_b, bool relu_head, const Tensor& g_x0, const Tensor& g_adds,
+                                const Tensor& g_w1, const Tensor& g_b1, const Tensor& g_w2, const Tensor& g_b2,
+                                const Tensor& g_head_w, const Tensor& g_head_b) {
+  if (x0.dtype() != DType::f32 && x0.dtype() != DType::f64) fail("expected f32 or f64, got " + std::string(dtype_name(x0.dtype())));
+  auto run = [&](auto tag) {
+    using T = decltype(tag);
+    const auto o = operands<T>(x0, adds, w1, b1, w2, b2, head_w, head_b, relu_head);
+    const DType dt = x0.dtype();
+    check(gy, output_shape(x0, o.outputs), dt, "gy");
+    check(g_x0, x0.shape(), dt, "g_x0", true);
+    if (g_adds.defined() && !adds.defined()) fail("g_adds given without adds");
+    if (adds.defined()) check(g_adds, adds.shape(), dt, "g_adds", true);
+    check(g_w1, w1.shape(), dt, "g_w1", true);
+    check(g_b1, b1.shape(), dt, "g_b1", true);
+    check(g_w2, w2.shape(), dt, "g_w2", true);
+    check(g_b2, b2.shape(), dt, "g_b2", true);
+    check(g_head_w, head_w.shape(), dt, "g_head_w", true);
+    if (g_head_b.defined()) check(g_head_b, {o.outputs}, dt, "g_head_b");
+    T* const weight_grads[6] = {ptr<T>(g_w1), ptr<T>(g_b1), ptr<T>(g_w2), ptr<T>(g_b2), ptr<T>(g_head_w), ptr<T>(g_head_b)};
+    backward_typed(o, gy.data<T>(), ptr<T>(g_x0), ptr<T>(g_adds), weight_grads);
+  };
+  if (x0.dtype() == DType::f32) run(float{});
+  else run(double{});
+}
+
+}  // namespace vigt::cpu
