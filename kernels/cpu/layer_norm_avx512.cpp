@@ -9,6 +9,7 @@
 // GCC 12 false positive: the cast and reduce intrinsics start from _mm512_undefined_* (initialised with
 // itself), which GCC reports as maybe-uninitialized once inlined; silenced for this file only.
 #pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
+#pragma GCC diagnostic ignored "-Wuninitialized"
 #include <immintrin.h>
 
 #include <algorithm>

@@ -8,6 +8,7 @@
 #include <algorithm>
 #include <string>
 #include <type_traits>
+#include <vector>
 
 #include "kernels/cpu/cpu_features.h"
 #include "kernels/cpu/residual_fc_stack_internal.h"
@@ -44,35 +45,26 @@ void check(const Tensor& t, const Shape& shape, DType dtype, const char* what, b
   }
   if (t.shape() != shape) fail(std::string(what) + " has shape " + shape_str(t.shape()) + ", expected " + shape_str(shape));
   if (t.dtype() != dtype) fail(std::string(what) + " is " + dtype_name(t.dtype()) + ", expected " + dtype_name(dtype));
-  if (t.device() != Device::cpu) fail(std::string(what) + " is not a CPU tensor");
   if (!t.is_contiguous()) fail(std::string(what) + " must be contiguous");
 }
 
-// Checks the operands (x0 may have any leading dims: rows = numel / W) and views them as pointers.
+Shape with_last(const Tensor& x0, int64_t last) {  // x0's leading dims, then `last`
+  Shape s = x0.shape();
+  s.back() = last;
+  return s;
+}
+
 template <typename T>
 Operands<T> operands(const Tensor& x0, const Tensor& adds, const Tensor& w1, const Tensor& b1, const Tensor& w2,
                      const Tensor& b2, const Tensor& head_w, const Tensor& head_b, bool relu_head) {
-  if (!w1.defined() || w1.dim() != 2 || !head_w.defined() || head_w.dim() != 2) fail("w1 [K*W, W] and head_w [O, W] are required");
+  const ResidualFcStackDims d = residual_fc_stack_dims(x0, adds, w1, b1, w2, b2, head_w, head_b);
+  for (const Tensor* t : {&x0, &adds, &w1, &b1, &w2, &b2, &head_w, &head_b})
+    if (t->defined() && t->device() != Device::cpu) fail("an operand is not a CPU tensor");
   Operands<T> o;
-  o.width = w1.shape()[1];
-  o.blocks = o.width > 0 ? w1.shape()[0] / o.width : 0;
-  o.outputs = head_w.shape()[0];
-  if (o.width <= 0 || o.blocks <= 0 || o.blocks * o.width != w1.shape()[0])
-    fail("w1 " + shape_str(w1.shape()) + " is not [K*W, W] with K >= 1");
-  const DType dt = x0.dtype();
-  const int64_t W = o.width, KW = o.blocks * W;
-  if (x0.dim() < 1 || x0.shape().back() != W) fail("x0 " + shape_str(x0.shape()) + " must end in the width " + std::to_string(W));
-  check(x0, x0.shape(), dt, "x0");
-  o.rows = x0.numel() / W;
-  Shape adds_shape = x0.shape();
-  adds_shape.back() = KW;
-  check(adds, adds_shape, dt, "adds", true);
-  check(w1, {KW, W}, dt, "w1");
-  check(b1, {KW}, dt, "b1");
-  check(w2, {KW, W}, dt, "w2");
-  check(b2, {KW}, dt, "b2");
-  check(head_w, {o.outputs, W}, dt, "head_w");
-  check(head_b, {o.outputs}, dt, "head_b", true);
+  o.rows = d.rows;
+  o.width = d.width;
+  o.blocks = d.blocks;
+  o.outputs = d.outputs;
   o.relu_head = relu_head;
   o.x0 = x0.data<T>();
   o.adds = adds.defined() ? adds.data<T>() : nullptr;
@@ -160,18 +152,17 @@ void backward_typed(Operands<T> o, const T* gy, T* g_x0, T* g_adds, T* const wei
       }
     }
   }
-  // The partials in group order, in double: [dW1][db1][dW2][db2][dWh][dbh].
-  const int64_t sizes[6] = {K * W * W, K * W, K * W * W, K * W, O * W, O};
+  // The partials in group order, in double (group-major so the reads stream: the same additions per
+  // element, in the same order, as a per-element loop over groups): [dW1][db1][dW2][db2][dWh][dbh].
+  std::vector<double> total(size_t(P), 0.0);
   const T* part = partials.data<T>();
+  for (int64_t g = 0; g < groups; ++g)
+    for (int64_t e = 0; e < P; ++e) total[size_t(e)] += double(part[g * P + e]);
+  const int64_t sizes[6] = {K * W * W, K * W, K * W * W, K * W, O * W, O};
   int64_t offset = 0;
   for (int i = 0; i < 6; ++i) {
-    if (T* out = weight_grads[i]) {
-      for (int64_t e = 0; e < sizes[i]; ++e) {
-        double sum = 0;
-        for (int64_t g = 0; g < groups; ++g) sum += double(part[g * P + offset + e]);
-        out[e] = T(sum);
-      }
-    }
+    if (T* out = weight_grads[i])
+      for (int64_t e = 0; e < sizes[i]; ++e) out[e] = T(total[size_t(offset + e)]);
     offset += sizes[i];
   }
 }
@@ -179,27 +170,64 @@ void backward_typed(Operands<T> o, const T* gy, T* g_x0, T* g_adds, T* const wei
 template <typename T>
 T* ptr(const Tensor& t) { return t.defined() ? t.data<T>() : nullptr; }
 
-Shape output_shape(const Tensor& x0, int64_t outputs) {  // x0's leading dims, then O
-  Shape s = x0.shape();
-  s.back() = outputs;
-  return s;
+}  // namespace
+
+ResidualFcStackDims residual_fc_stack_dims(const Tensor& x0, const Tensor& adds, const Tensor& w1, const Tensor& b1,
+                                           const Tensor& w2, const Tensor& b2, const Tensor& head_w, const Tensor& head_b) {
+  if (!x0.defined() || (x0.dtype() != DType::f32 && x0.dtype() != DType::f64)) fail("x0 must be an f32 or f64 tensor");
+  if (!w1.defined() || w1.dim() != 2 || !head_w.defined() || head_w.dim() != 2) fail("w1 [K*W, W] and head_w [O, W] are required");
+  ResidualFcStackDims d;
+  d.width = w1.shape()[1];
+  d.blocks = d.width > 0 ? w1.shape()[0] / d.width : 0;
+  d.outputs = head_w.shape()[0];
+  if (d.width <= 0 || d.blocks <= 0 || d.blocks * d.width != w1.shape()[0])
+    fail("w1 " + shape_str(w1.shape()) + " is not [K*W, W] with K >= 1");
+  const DType dt = x0.dtype();
+  const int64_t W = d.width, KW = d.blocks * W;
+  if (x0.dim() < 1 || x0.shape().back() != W) fail("x0 " + shape_str(x0.shape()) + " must end in the width " + std::to_string(W));
+  check(x0, x0.shape(), dt, "x0");
+  d.rows = x0.numel() / W;
+  check(adds, with_last(x0, KW), dt, "adds", true);
+  check(w1, {KW, W}, dt, "w1");
+  check(b1, {KW}, dt, "b1");
+  check(w2, {KW, W}, dt, "w2");
+  check(b2, {KW}, dt, "b2");
+  check(head_w, {d.outputs, W}, dt, "head_w");
+  check(head_b, {d.outputs}, dt, "head_b", true);
+  return d;
 }
 
-}  // namespace
+void residual_fc_stack_check_output(const Tensor& x0, const ResidualFcStackDims& d, const Tensor& y, const char* what) {
+  check(y, with_last(x0, d.outputs), x0.dtype(), what);
+}
+
+void residual_fc_stack_check_grads(const Tensor& x0, const Tensor& adds, const Tensor& w1, const Tensor& b1, const Tensor& w2,
+                                   const Tensor& b2, const Tensor& head_w, const ResidualFcStackDims& d, const Tensor& g_x0,
+                                   const Tensor& g_adds, const Tensor& g_w1, const Tensor& g_b1, const Tensor& g_w2,
+                                   const Tensor& g_b2, const Tensor& g_head_w, const Tensor& g_head_b) {
+  const DType dt = x0.dtype();
+  check(g_x0, x0.shape(), dt, "g_x0", true);
+  if (g_adds.defined() && !adds.defined()) fail("g_adds given without adds");
+  if (adds.defined()) check(g_adds, adds.shape(), dt, "g_adds", true);
+  check(g_w1, w1.shape(), dt, "g_w1", true);
+  check(g_b1, b1.shape(), dt, "g_b1", true);
+  check(g_w2, w2.shape(), dt, "g_w2", true);
+  check(g_b2, b2.shape(), dt, "g_b2", true);
+  check(g_head_w, head_w.shape(), dt, "g_head_w", true);
+  check(g_head_b, {d.outputs}, dt, "g_head_b", true);
+}
 
 void residual_fc_stack_forward(const Tensor& x0, const Tensor& adds, const Tensor& w1, const Tensor& b1,
                                const Tensor& w2, const Tensor& b2, const Tensor& head_w, const Tensor& head_b,
                                bool relu_head, const Tensor& y) {
-  if (x0.dtype() != DType::f32 && x0.dtype() != DType::f64) fail("expected f32 or f64, got " + std::string(dtype_name(x0.dtype())));
-  if (x0.dtype() == DType::f32) {
-    const auto o = operands<float>(x0, adds, w1, b1, w2, b2, head_w, head_b, relu_head);
-    check(y, output_shape(x0, o.outputs), DType::f32, "y");
-    forward_typed(o, y.data<float>());
-  } else {
-    const auto o = operands<double>(x0, adds, w1, b1, w2, b2, head_w, head_b, relu_head);
-    check(y, output_shape(x0, o.outputs), DType::f64, "y");
-    forward_typed(o, y.data<double>());
-  }
+  auto run = [&](auto tag) {
+    using T = decltype(tag);
+    const auto o = operands<T>(x0, adds, w1, b1, w2, b2, head_w, head_b, relu_head);
+    residual_fc_stack_check_output(x0, {o.rows, o.width, o.blocks, o.outputs}, y, "y");
+    forward_typed(o, y.data<T>());
+  };
+  if (x0.defined() && x0.dtype() == DType::f64) run(double{});
+  else run(float{});
 }
 
 void residual_fc_stack_backward(const Tensor& gy, const Tensor& x0, const Tensor& adds, const Tensor& w1,
@@ -207,26 +235,17 @@ void residual_fc_stack_backward(const Tensor& gy, const Tensor& x0, const Tensor
                                 const Tensor& head_b, bool relu_head, const Tensor& g_x0, const Tensor& g_adds,
                                 const Tensor& g_w1, const Tensor& g_b1, const Tensor& g_w2, const Tensor& g_b2,
                                 const Tensor& g_head_w, const Tensor& g_head_b) {
-  if (x0.dtype() != DType::f32 && x0.dtype() != DType::f64) fail("expected f32 or f64, got " + std::string(dtype_name(x0.dtype())));
   auto run = [&](auto tag) {
     using T = decltype(tag);
     const auto o = operands<T>(x0, adds, w1, b1, w2, b2, head_w, head_b, relu_head);
-    const DType dt = x0.dtype();
-    check(gy, output_shape(x0, o.outputs), dt, "gy");
-    check(g_x0, x0.shape(), dt, "g_x0", true);
-    if (g_adds.defined() && !adds.defined()) fail("g_adds given without adds");
-    if (adds.defined()) check(g_adds, adds.shape(), dt, "g_adds", true);
-    check(g_w1, w1.shape(), dt, "g_w1", true);
-    check(g_b1, b1.shape(), dt, "g_b1", true);
-    check(g_w2, w2.shape(), dt, "g_w2", true);
-    check(g_b2, b2.shape(), dt, "g_b2", true);
-    check(g_head_w, head_w.shape(), dt, "g_head_w", true);
-    if (g_head_b.defined()) check(g_head_b, {o.outputs}, dt, "g_head_b");
+    const ResidualFcStackDims d{o.rows, o.width, o.blocks, o.outputs};
+    residual_fc_stack_check_output(x0, d, gy, "gy");
+    residual_fc_stack_check_grads(x0, adds, w1, b1, w2, b2, head_w, d, g_x0, g_adds, g_w1, g_b1, g_w2, g_b2, g_head_w, g_head_b);
     T* const weight_grads[6] = {ptr<T>(g_w1), ptr<T>(g_b1), ptr<T>(g_w2), ptr<T>(g_b2), ptr<T>(g_head_w), ptr<T>(g_head_b)};
     backward_typed(o, gy.data<T>(), ptr<T>(g_x0), ptr<T>(g_adds), weight_grads);
   };
-  if (x0.dtype() == DType::f32) run(float{});
-  else run(double{});
+  if (x0.defined() && x0.dtype() == DType::f64) run(double{});
+  else run(float{});
 }
 
 }  // namespace vigt::cpu

@@ -31,6 +31,21 @@
 
 namespace vigt::cpu {
 
+struct ResidualFcStackDims {
+  int64_t rows = 0, width = 0, blocks = 0, outputs = 0;  // M, W, K, O
+};
+
+// The shape rules below, shared with the CUDA kernels: checks every operand's shape, dtype and
+// contiguity (not its device) and, where given, every gradient output's and y's; throws naming the
+// operand and the expected shape.
+ResidualFcStackDims residual_fc_stack_dims(const Tensor& x0, const Tensor& adds, const Tensor& w1, const Tensor& b1,
+                                           const Tensor& w2, const Tensor& b2, const Tensor& head_w, const Tensor& head_b);
+void residual_fc_stack_check_output(const Tensor& x0, const ResidualFcStackDims& d, const Tensor& y, const char* what);
+void residual_fc_stack_check_grads(const Tensor& x0, const Tensor& adds, const Tensor& w1, const Tensor& b1, const Tensor& w2,
+                                   const Tensor& b2, const Tensor& head_w, const ResidualFcStackDims& d, const Tensor& g_x0,
+                                   const Tensor& g_adds, const Tensor& g_w1, const Tensor& g_b1, const Tensor& g_w2,
+                                   const Tensor& g_b2, const Tensor& g_head_w, const Tensor& g_head_b);
+
 // All tensors contiguous, one dtype (f32 or f64); `adds` and `head_b` may be undefined. y [M, O].
 void residual_fc_stack_forward(const Tensor& x0, const Tensor& adds, const Tensor& w1, const Tensor& b1,
                                const Tensor& w2, const Tensor& b2, const Tensor& head_w, const Tensor& head_b,
