@@ -179,3 +179,30 @@ TEST_CASE("cuda/backward kernels are deterministic, and grid_sample's input grad
   const Tensor cols = to_device(uniform({150001, 40}, -1, 1, DType::f32, gen), Device::cuda);
   CHECK(to_vector(sum(cols, {0})) == to_vector(sum(cols, {0})));  // the column strips' fixed chunks
 }
+
+TEST_CASE("cuda/residual_fc_stack over more tiles than CTAs agrees with the CPU and repeats its bits") {
+  if (!have_gpu()) return;
+  // 40000 rows: 313 tiles of 128 rows on at most 256 CTAs, so some CTAs sum two tiles into their partial.
+  using In = const std::vector<Tensor>&;
+  const int64_t M = 40000, W = 32, K = 5;
+  auto stack = [](In in) { return residual_fc_stack(in[0], in[1], in[2], in[3], in[4], in[5], in[6], in[7], true); };
+  const std::vector<InputSpec> inputs = {InputSpec{{M, W}},           InputSpec{{M, K * W}},          InputSpec{{K * W, W}, -0.25, 0.25},
+                                         InputSpec{{K * W}, -0.25, 0.25}, InputSpec{{K * W, W}, -0.25, 0.25}, InputSpec{{K * W}, -0.25, 0.25},
+                                         InputSpec{{1, W}, -0.5, 0.5},    InputSpec{{1}, -0.5, 0.5}};
+  // The f32 forward as the op test argues (tests/ops/test_residual_fc_stack.cpp); the f64 gradients sum
+  // 40000 rows in other orders on the two devices: 1e-9 relative covers it.
+  run_all({make("residual_fc_stack [40000, 32] K 5", inputs, stack, 2e-5, 2e-5)});
+  Generator gen(12);
+  std::vector<Tensor> leaves;
+  for (const InputSpec& s : inputs) leaves.push_back(to_device(uniform(s.shape, s.lo, s.hi, DType::f32, gen), Device::cuda));
+  const Tensor wy = to_device(uniform({M, 1}, -1, 1, DType::f32, gen), Device::cuda);
+  auto grads = [&] {
+    std::vector<Tensor> in;
+    for (const Tensor& l : leaves) in.push_back(l.detach().set_requires_grad());
+    backward(stack(in), wy);
+    std::vector<std::vector<double>> g;
+    for (const Tensor& t : in) g.push_back(to_vector(t.grad()));
+    return g;
+  };
+  CHECK(grads() == grads());  // per-CTA partials added in CTA order: no atomics, the same bits
+}
