@@ -56,10 +56,11 @@ Tensor grid_sample(const Tensor& x, const Tensor& grid, GridSamplePadding paddin
     throw std::invalid_argument(std::string(op) + ": batch sizes differ: x " + shape_str(x.shape()) + ", grid " + shape_str(grid.shape()));
   if (x.size(2) < 1 || x.size(3) < 1) throw std::invalid_argument(std::string(op) + ": empty input plane " + shape_str(x.shape()));
   const cpu::GridPadding pad = kernel_padding(padding);
-  // Sampling points (a 1 x P grid, the decoder's case) on the GPU: the output is channels-last, so each
-  // point's C features are contiguous ([N, P, C] after a permute, as the decoder reads them) and the
-  // kernel reads and writes them coalesced (kernels/cuda/grid_sample.h). Its values are the same.
-  const bool points = dev == Device::cuda && grid.size(1) == 1;
+  // Sampling points (a 1 x P grid, the decoder's case): the output is channels-last, so each point's C
+  // features are contiguous ([N, P, C] after a permute, as the decoder reads them, with no copy) and the
+  // kernels read and write them as runs (kernels/cpu/grid_sample.h, kernels/cuda/grid_sample.h, coalesced
+  // there). Its values are the same.
+  const bool points = grid.size(1) == 1;
   Tensor out = points ? view::permute(empty({x.size(0), grid.size(1), grid.size(2), x.size(1)}, x.dtype(), dev), {0, 3, 1, 2})
                       : empty({x.size(0), x.size(1), grid.size(1), grid.size(2)}, x.dtype(), dev);
   if (dev == Device::cuda) cuda::grid_sample_forward(x, grid, pad, align_corners, out);

@@ -7,7 +7,11 @@
 //   grid   [N, Ho, Wo, 2]    sample positions; grid[..., 0] = x indexes W, grid[..., 1] = y indexes H,
 //                            both in [-1, 1] (-1 and 1 are the outer pixel edges when
 //                            align_corners is false, the outer pixel centres when it is true); any strides
-//   out    [N, C, Ho, Wo]    contiguous
+//   out    [N, C, Ho, Wo]    contiguous, or channels-last (stored [N, Ho, Wo, C])
+//
+// Sampling points (a 1 x P grid, the decoder's) reads x channels-last - x itself if its channels are
+// contiguous, else a copy made per call - so each tap's C values are one contiguous run; the values and
+// their rounding are those of the plane-by-plane path.
 //
 // Pixel coordinate of a grid value g along an axis of `size` pixels:
 //   align_corners:  ix = (g + 1) / 2 * (size - 1)        d ix / d g = (size - 1) / 2

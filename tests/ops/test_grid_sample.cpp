@@ -194,3 +194,30 @@ TEST_CASE("op/grid_sample rejects bad shapes") {
   CHECK_THROWS_WITH_AS(grid_sample(zeros({1, 2, 2}), zeros({1, 2, 2, 2})), doctest::Contains("grid_sample"), std::invalid_argument);
   CHECK_THROWS_WITH_AS(grid_sample(zeros({1, 1, 2, 2}), zeros({1, 2, 2, 2}, DType::f64)), doctest::Contains("dtypes"), std::invalid_argument);
 }
+
+TEST_CASE("op/grid_sample of points reads channels-last and gives the plane path's bits at any thread count") {
+  // The same 3000 points as a 1 x P grid (the points path: x read channels-last, the x-gradient
+  // scattered into a channels-last accumulator, channels split in runs of 16 between threads) and as a
+  // P x 1 grid (the plane path): every output and gradient bit must agree, at 1 and 2 threads. 40
+  // channels: two full runs and a remainder; 3000 points: above the kernels' parallel thresholds.
+  Generator gen(31);
+  const Tensor x = uniform({2, 40, 24, 20}, -1, 1, DType::f32, gen);
+  const Tensor pts = uniform({2, 3000, 2}, -1.1, 1.1, DType::f32, gen);
+  const Tensor w = uniform({2, 40, 3000}, -1, 1, DType::f32, gen);
+  auto run = [&](bool as_points, int threads) {
+    const int before = omp_get_max_threads();
+    omp_set_num_threads(threads);
+    const Tensor xl = x.detach().set_requires_grad();
+    const Tensor gl = (as_points ? reshape(pts, {2, 1, 3000, 2}) : reshape(pts, {2, 3000, 1, 2})).detach().set_requires_grad();
+    const Tensor y = grid_sample(xl, gl, GridSamplePadding::border, false);
+    backward(y, as_points ? reshape(w, {2, 40, 1, 3000}) : reshape(w, {2, 40, 3000, 1}));
+    omp_set_num_threads(before);
+    return std::vector<std::vector<double>>{to_vector(reshape(y, {2, 40, 3000})), to_vector(xl.grad()), to_vector(reshape(gl.grad(), {2, 3000, 2}))};
+  };
+  const auto plane = run(false, 1), points1 = run(true, 1), points2 = run(true, 2);
+  for (int i = 0; i < 3; ++i) {
+    CAPTURE(i);
+    CHECK(points1[i] == plane[i]);
+    CHECK(points2[i] == plane[i]);
+  }
+}
