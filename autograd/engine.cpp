@@ -28,7 +28,17 @@ std::vector<Tensor> AccumulateGrad::apply(std::vector<Tensor> grad_outputs) {
   if (!g.defined()) return {};
   Tensor current = leaf.grad();
   if (!current.defined()) {
-    // Own a private contiguous copy: later steps add into it in place.
+    // The first gradient of this backward: keep the incoming buffer itself when nothing else can see
+    // it (this handle is its only one, it is dense and has the leaf's shape): copying it costs a pass
+    // over every parameter per step (20 MB for the tiny model). Later steps add into it in place.
+    const bool sole = g.impl_ptr().use_count() == 1 && g.storage().use_count() == 1 && g.offset() == 0 && g.is_contiguous() &&
+                      g.shape() == leaf.shape() && g.dtype() == leaf.dtype() && g.device() == leaf.device() &&
+                      g.storage()->nbytes() == size_t(g.numel()) * g.element_size();
+    if (sole) {
+      leaf.set_grad(g.detach());
+      return {};
+    }
+    // Otherwise own a private contiguous copy.
     Tensor own = empty(leaf.shape(), leaf.dtype(), leaf.device());
     copy_into(own, g);
     leaf.set_grad(own);
