@@ -49,27 +49,27 @@ template <typename T, int WM, bool EXACT>
 __device__ __forceinline__ void block_forward(const Stack<T>& s, int k, int64_t row, T (&net)[WM], T (&r)[WM], T (&a)[WM]) {
   const int W = EXACT ? WM : s.W;
   const T* add = s.adds ? s.adds + row * int64_t(s.K) * W + int64_t(k) * W : nullptr;
-#pragma unroll
+#pragma unroll(EXACT ? WM : 1)
   for (int j = 0; j < WM; ++j)
     if (j < W) r[j] = relu(net[j] + (add ? add[j] : T(0)));
   const T* w1 = s.w1 + int64_t(k) * W * W;
   const T* b1 = s.b1 + k * W;
-#pragma unroll
+#pragma unroll(EXACT ? WM : 1)
   for (int o = 0; o < WM; ++o)
     if (o < W) {
       T u = b1[o];
-#pragma unroll
+#pragma unroll(EXACT ? WM : 1)
       for (int j = 0; j < WM; ++j)
         if (j < W) u += w1[o * W + j] * r[j];
       a[o] = relu(u);
     }
   const T* w2 = s.w2 + int64_t(k) * W * W;
   const T* b2 = s.b2 + k * W;
-#pragma unroll
+#pragma unroll(EXACT ? WM : 1)
   for (int o = 0; o < WM; ++o)
     if (o < W) {
       T v = b2[o];
-#pragma unroll
+#pragma unroll(EXACT ? WM : 1)
       for (int j = 0; j < WM; ++j)
         if (j < W) v += w2[o * W + j] * a[j];
       net[o] = r[o] + v;
@@ -79,9 +79,40 @@ __device__ __forceinline__ void block_forward(const Stack<T>& s, int k, int64_t 
 template <typename T, int WM, bool EXACT>
 __device__ __forceinline__ void load_row(const Stack<T>& s, int64_t row, T (&net)[WM]) {
   const int W = EXACT ? WM : s.W;
-#pragma unroll
+#pragma unroll(EXACT ? WM : 1)
   for (int j = 0; j < WM; ++j)
     if (j < W) net[j] = s.x0[row * W + j];
+}
+
+// The backward's two products, one thread one row: out[i] = ((init ? init[i] : 0) + sum_o w[o W + i] v[o])
+// * [act[i] > 0], i.e. (init + W^T v) masked by the forward activation act (= relu(pre), so act > 0 iff
+// pre > 0). w: one block's [W, W] weight (out x in).
+template <typename T, int WM, bool EXACT>
+__device__ __forceinline__ void masked_transposed_product(const Stack<T>& s, const T* w, const T (&v)[WM], const T* init,
+                                                          const T (&act)[WM], T (&out)[WM]) {
+  const int W = EXACT ? WM : s.W;
+#pragma unroll(EXACT ? WM : 1)
+  for (int i = 0; i < WM; ++i)
+    if (i < W) {
+      T acc = init ? init[i] : T(0);
+#pragma unroll(EXACT ? WM : 1)
+      for (int o = 0; o < WM; ++o)
+        if (o < W) acc += w[o * W + i] * v[o];
+      out[i] = act[i] > T(0) ? acc : T(0);
+    }
+}
+
+// Row t of the two [TR, ld] stages: X[t] = x[0:W], Y[t] = y[0:W].
+template <typename T, int WM, bool EXACT>
+__device__ __forceinline__ void stage_row(const Stack<T>& s, T* X, T* Y, int ld, const T (&x)[WM], const T (&y)[WM]) {
+  const int W = EXACT ? WM : s.W;
+  const int t = threadIdx.x;
+#pragma unroll(EXACT ? WM : 1)
+  for (int j = 0; j < WM; ++j)
+    if (j < W) {
+      X[t * ld + j] = x[j];
+      Y[t * ld + j] = y[j];
+    }
 }
 
 // y [M, O]: a grid-stride loop over rows, a thread a row.
@@ -94,7 +125,7 @@ __global__ void __launch_bounds__(128) forward_kernel(Stack<T> s, T* y) {
     for (int k = 0; k < s.K; ++k) block_forward<T, WM, EXACT>(s, k, row, net, r, a);
     for (int q = 0; q < s.O; ++q) {
       T v = s.bh ? s.bh[q] : T(0);
-#pragma unroll
+#pragma unroll(EXACT ? WM : 1)
       for (int j = 0; j < WM; ++j)
         if (j < W) v += s.wh[q * W + j] * (s.relu_head ? relu(net[j]) : net[j]);
       y[row * s.O + q] = v;
@@ -147,13 +178,13 @@ __global__ void __launch_bounds__(128) backward_kernel(Stack<T> s, const T* gy, 
       load_row<T, WM, EXACT>(s, row, net);
       for (int k = 0; k < K; ++k) block_forward<T, WM, EXACT>(s, k, row, net, r, a);
     } else {
-#pragma unroll
+#pragma unroll(EXACT ? WM : 1)
       for (int j = 0; j < WM; ++j) net[j] = T(0);
     }
     T g[kMaxOutputs];
 #pragma unroll
     for (int q = 0; q < kMaxOutputs; ++q) g[q] = valid && q < O ? gy[row * O + q] : T(0);
-#pragma unroll
+#pragma unroll(EXACT ? WM : 1)
     for (int j = 0; j < WM; ++j)
       if (j < W) {
         const T h = valid ? (s.relu_head ? relu(net[j]) : net[j]) : T(0);
@@ -175,56 +206,34 @@ __global__ void __launch_bounds__(128) backward_kernel(Stack<T> s, const T* gy, 
         load_row<T, WM, EXACT>(s, row, net);
         for (int kk = 0; kk <= k; ++kk) block_forward<T, WM, EXACT>(s, kk, row, net, r, a);
       } else {
-#pragma unroll
+#pragma unroll(EXACT ? WM : 1)
         for (int j = 0; j < WM; ++j) r[j] = a[j] = T(0);
       }
       // dW2_k += d^T a, db2_k += d.
-#pragma unroll
-      for (int j = 0; j < WM; ++j)
-        if (j < W) { X[t * ld + j] = d[j]; Y[t * ld + j] = a[j]; }
+      stage_row<T, WM, EXACT>(s, X, Y, ld, d, a);
       __syncthreads();
       add_tile_products(p_w2 + k * W * W, p_b2 + k * W, X, Y, W, W, ld);
       __syncthreads();
       // du = (W2^T d) * [a > 0], kept in net (no longer needed).
-      const T* w2 = s.w2 + int64_t(k) * W * W;
-#pragma unroll
-      for (int i = 0; i < WM; ++i)
-        if (i < W) {
-          T v = T(0);
-#pragma unroll
-          for (int o = 0; o < WM; ++o)
-            if (o < W) v += w2[o * W + i] * d[o];
-          net[i] = a[i] > T(0) ? v : T(0);
-        }
+      masked_transposed_product<T, WM, EXACT>(s, s.w2 + int64_t(k) * W * W, d, nullptr, a, net);
       // dW1_k += du^T r, db1_k += du.
-#pragma unroll
-      for (int j = 0; j < WM; ++j)
-        if (j < W) { X[t * ld + j] = net[j]; Y[t * ld + j] = r[j]; }
+      stage_row<T, WM, EXACT>(s, X, Y, ld, net, r);
       __syncthreads();
       add_tile_products(p_w1 + k * W * W, p_b1 + k * W, X, Y, W, W, ld);
       __syncthreads();
-      // dx = (d + W1^T du) * [r > 0]: the gradient of block k's input, of adds_k, and the next d.
-      const T* w1 = s.w1 + int64_t(k) * W * W;
-#pragma unroll
-      for (int i = 0; i < WM; ++i)
-        if (i < W) {
-          T v = d[i];
-#pragma unroll
-          for (int o = 0; o < WM; ++o)
-            if (o < W) v += w1[o * W + i] * net[o];
-          a[i] = r[i] > T(0) ? v : T(0);
-        }
-#pragma unroll
+      // dx = (d + W1^T du) * [r > 0]: the gradient of block k's input, of adds_k, and the next d (via a).
+      masked_transposed_product<T, WM, EXACT>(s, s.w1 + int64_t(k) * W * W, net, d, r, a);
+#pragma unroll(EXACT ? WM : 1)
       for (int j = 0; j < WM; ++j)
         if (j < W) d[j] = a[j];
       if (valid && g_adds) {
-#pragma unroll
+#pragma unroll(EXACT ? WM : 1)
         for (int j = 0; j < WM; ++j)
           if (j < W) g_adds[row * int64_t(K) * W + int64_t(k) * W + j] = d[j];
       }
     }
     if (valid && g_x0) {
-#pragma unroll
+#pragma unroll(EXACT ? WM : 1)
       for (int j = 0; j < WM; ++j)
         if (j < W) g_x0[row * W + j] = d[j];
     }
@@ -264,14 +273,14 @@ Stack<T> stack_of(const cpu::ResidualFcStackDims& d, const Tensor& x0, const Ten
 template <typename T>
 T* ptr(const Tensor& t) { return t.defined() ? t.data<T>() : nullptr; }
 
-// Runs F<WM, EXACT> for the width: exact kernels for the model's widths, a bounded one for the rest.
+// Runs F<WM, EXACT> for the width: fully unrolled kernels for the model's widths (16, 32: every weight
+// offset a constant, the row in registers), one rolled kernel for any other W <= 64 (its arrays in
+// local memory: correct, not fast; unrolling it too made this file take minutes to compile).
 template <typename F>
 void by_width(int W, F&& f) {
   if (W == 32) f(std::integral_constant<int, 32>{}, std::true_type{});
   else if (W == 16) f(std::integral_constant<int, 16>{}, std::true_type{});
-  else if (W <= 16) f(std::integral_constant<int, 16>{}, std::false_type{});
-  else if (W <= 32) f(std::integral_constant<int, 32>{}, std::false_type{});
-  else f(std::integral_constant<int, 64>{}, std::false_type{});
+  else f(std::integral_constant<int, kMaxWidth>{}, std::false_type{});
 }
 
 }  // namespace
