@@ -40,7 +40,9 @@ struct ResidualFcStackBackward final : Node {
     for (int i = 0; i < 8; ++i) in[i] = saved[i]->defined() ? saved[i]->unpack(name()) : Tensor();
     const Tensor gy = contiguous_copy(g[0]);
     const int64_t W = in[2].size(1), K = in[2].size(0) / W, O = in[6].size(0);
-    profile::ProfileScope scope("residual_fc_stack_backward", 3.0 * stack_flops(in[0].numel() / W, W, K, O));
+    // A nested row of the engine's own residual_fc_stack_backward row, to carry the FLOPs (the count of
+    // the recompute and the backward's two products per layer: 3x the forward).
+    profile::ProfileScope scope("residual_fc_stack_backward/kernel", 3.0 * stack_flops(in[0].numel() / W, W, K, O));
     std::array<Tensor, 8> out;
     for (int i = 0; i < 8; ++i)
       if (needs[i] && in[i].defined()) out[i] = empty(in[i].shape(), in[i].dtype(), in[i].device());

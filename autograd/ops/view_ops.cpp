@@ -86,6 +86,10 @@ Tensor narrow(const Tensor& x, int64_t dim, int64_t start, int64_t length) {
 Tensor select(const Tensor& x, int64_t dim, int64_t index) {
   Tensor out = view::select(x, dim, index);
   return record_view("select", x, out, [dim, index](const Tensor& g, const Shape& in) {
+    // Selecting from a dim of size 1 drops it (the decoder's [B, F, 1, N] samples): the gradient is g
+    // itself with the dim put back, a view - no zero fill, no copy, and g keeps its layout.
+    const int64_t d = wrap_dim(dim, int64_t(in.size()), "select");
+    if (in[size_t(d)] == 1) return view::unsqueeze(g, d);
     return scatter_into_zeros(g, in, [&](const Tensor& t) { return view::select(t, dim, index); });
   });
 }

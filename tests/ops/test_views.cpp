@@ -55,6 +55,9 @@ std::vector<OpCase> view_cases() {
                 [](const ref::Array& a) { return ref::Array({3, 2}, std::vector<double>(a.v.begin() + 2, a.v.begin() + 8)); }),
       view_case("select [3,4] dim1 -1", {3, 4}, [](const Tensor& x) { return select(x, 1, -1); },
                 [](const ref::Array& a) { return ref::Array({3}, {a.at({0, 3}), a.at({1, 3}), a.at({2, 3})}); }),
+      // From a dim of size 1 the backward is the gradient itself, unsqueezed (a view, no scatter).
+      view_case("select [2,1,3] dim1 0", {2, 1, 3}, [](const Tensor& x) { return select(x, 1, 0); },
+                [](const ref::Array& a) { return ref::Array({2, 3}, a.v); }),
       view_case("expand [3,1] -> [2,3,4]", {3, 1}, [](const Tensor& x) { return expand(x, {2, 3, 4}); },
                 [](const ref::Array& a) {
                   ref::Array o({2, 3, 4});
