@@ -345,7 +345,17 @@ void grid_sample_backward(const Tensor& grad_out, const Tensor& x, const Tensor&
     }
     if (grad_grid.defined() && points > 0) {
       check_contiguous_out(grad_grid, grid.shape(), "grid_sample grad_grid");
-      grid_grad_kernel<T><<<detail::grid_for(points), detail::kThreads>>>(g, grad_out.data<T>(), x.data<T>(), grid.data<T>(), grad_grid.data<T>());
+      // A thread walks its point's channels in order: with x and the gradient channels-last those reads
+      // are consecutive in the thread (8 channels a 32-byte sector) instead of one sector per value.
+      // So when the gradient is channels-last (points, as the decoder hands it back), x is read from a
+      // channels-last copy unless it already is one (the forward's rule). Same values, same order.
+      Tensor xl = x;
+      if (g.gos[1] == 1 && x.size(1) > 1 && !is_channels_last(x)) {
+        xl = view::permute(empty({x.size(0), x.size(2), x.size(3), x.size(1)}, x.dtype(), Device::cuda), {0, 3, 1, 2});
+        copy_strided(xl, x);
+      }
+      const Geometry gl = geometry(xl, grid, grad_out, padding, align_corners);
+      grid_grad_kernel<T><<<detail::grid_for(points), detail::kThreads>>>(gl, grad_out.data<T>(), xl.data<T>(), grid.data<T>(), grad_grid.data<T>());
       detail::check_launch("grid_sample grid_grad");
     }
   });
