@@ -186,33 +186,27 @@ __global__ void segment_starts_kernel(const uint32_t* keys, int64_t count, int64
   }
 }
 
-// One thread per (n, c, pixel): grad_x = sum over the pixel's entries, in point order, of w * g.
-template <typename T>
+// grad_x = sum over each pixel's entries, in point order, of w * g; one thread per (n, c, pixel).
+// CHANNEL_FASTEST: thread i = (n * H * W + pix) * C + c, for a gradient whose channels are contiguous
+// (points, whose output is channels-last): a warp then walks one pixel's entries (warp-uniform bounds)
+// and reads each entry's C gradients as one coalesced run instead of a 32-byte sector per value.
+// Otherwise i = (n * C + c) * H * W + pix. Either way each element's sum is the same chain in the same
+// order: the same bits.
+template <typename T, bool CHANNEL_FASTEST>
 __global__ void input_grad_kernel(Geometry g, const T* gy, const int64_t* start, const uint32_t* entries, const T* weights, T* gx) {
   const int64_t plane = g.h * g.w, total = g.n * g.c * plane, p_count = g.ho * g.wo;
   for (int64_t i = int64_t(blockIdx.x) * blockDim.x + threadIdx.x; i < total; i += int64_t(gridDim.x) * blockDim.x) {
-    const int64_t pix = i % plane, nc = i / plane, c = nc % g.c, n = nc / g.c;
-    const int64_t gpix = n * plane + pix;
-    T acc = T(0);
-    for (int64_t j = start[gpix]; j < start[gpix + 1]; ++j) {
-      const uint32_t e = entries[j];
-      const int64_t q = e / 4, p = q % p_count;
-      const T go = gy[n * g.gos[0] + c * g.gos[1] + (p / g.wo) * g.gos[2] + (p % g.wo) * g.gos[3]];
-      acc = add_rn(acc, mul_rn(weights[e], go));
+    int64_t n, c, pix;
+    if (CHANNEL_FASTEST) {
+      c = i % g.c;
+      const int64_t gp = i / g.c;
+      n = gp / plane, pix = gp % plane;
+    } else {
+      pix = i % plane;
+      const int64_t nc = i / plane;
+      c = nc % g.c, n = nc / g.c;
     }
-    gx[i] = acc;
-  }
-}
-
-// The same sums with the channel fastest, for a gradient whose channels are contiguous (points, whose
-// output is channels-last): thread i = (n * H * W + pix) * C + c, so a warp walks one pixel's entries
-// (warp-uniform bounds) and reads each entry's C gradients as one coalesced run instead of a 32-byte
-// sector per value. Each element's sum is the same chain in the same order: the same bits.
-template <typename T>
-__global__ void input_grad_channels_kernel(Geometry g, const T* gy, const int64_t* start, const uint32_t* entries, const T* weights, T* gx) {
-  const int64_t plane = g.h * g.w, total = g.n * g.c * plane, p_count = g.ho * g.wo;
-  for (int64_t i = int64_t(blockIdx.x) * blockDim.x + threadIdx.x; i < total; i += int64_t(gridDim.x) * blockDim.x) {
-    const int64_t c = i % g.c, gpix = i / g.c, n = gpix / plane, pix = gpix % plane;
+    const int64_t gpix = n * plane + pix;
     T acc = T(0);
     for (int64_t j = start[gpix]; j < start[gpix + 1]; ++j) {
       const uint32_t e = entries[j];
@@ -275,13 +269,11 @@ void input_grad(const Geometry& g, const Tensor& gy, const Tensor& grid, const T
   VIGT_CUDA_CHECK(cub::DeviceRadixSort::SortPairs(scratch, sort_bytes, keys, keys_sorted, entries, entries_sorted, count, 0, end_bit));
   segment_starts_kernel<<<detail::grid_for(pixels + 1), detail::kThreads>>>(keys_sorted, count, pixels, start);
   detail::check_launch("grid_sample segment_starts");
-  if (g.gos[1] == 1) {
-    input_grad_channels_kernel<T><<<detail::grid_for(gx.numel()), detail::kThreads>>>(g, gy.data<T>(), start, entries_sorted, weights, gx.data<T>());
-    detail::check_launch("grid_sample input_grad (channels-last gradient)");
-  } else {
-    input_grad_kernel<T><<<detail::grid_for(gx.numel()), detail::kThreads>>>(g, gy.data<T>(), start, entries_sorted, weights, gx.data<T>());
-    detail::check_launch("grid_sample input_grad");
-  }
+  if (g.gos[1] == 1)
+    input_grad_kernel<T, true><<<detail::grid_for(gx.numel()), detail::kThreads>>>(g, gy.data<T>(), start, entries_sorted, weights, gx.data<T>());
+  else
+    input_grad_kernel<T, false><<<detail::grid_for(gx.numel()), detail::kThreads>>>(g, gy.data<T>(), start, entries_sorted, weights, gx.data<T>());
+  detail::check_launch("grid_sample input_grad");
 }
 
 }  // namespace
