@@ -149,12 +149,12 @@ TEST_CASE("cuda/grid_sample of points (a 1 x P grid) is channels-last and gives 
       for (size_t i = 0; i < gg.size(); ++i) worst = std::max(worst, std::abs(gg[i] - want_gg[i]) / (1e-6 + std::abs(want_gg[i])));
       CHECK(worst < 1e-6);
       // The gradient channels-last too, as the decoder hands it back (its [N, P, C] view of the
-      // samples): the channel-fastest input-gradient kernel, the same bits.
+      // samples, select's backward a view): the same bits for both gradients.
       const Tensor xd2 = xd_view.detach().set_requires_grad(), gd2 = to_device(grid, Device::cuda).set_requires_grad();
       const Tensor got2 = permute(select(grid_sample(xd2, gd2, pad, false), 2, 0), {0, 2, 1});  // [N, P, C]
       backward(got2, contiguous(permute(select(to_device(w, Device::cuda), 2, 0), {0, 2, 1})));
       CHECK(to_vector(xd2.grad()) == want_gx);
-      CHECK(to_vector(gd2.grad()) == gg);  // x read channels-last for the grid gradient: the same order, the same bits as above
+      CHECK(to_vector(gd2.grad()) == gg);  // the same sums in the same order as above
     }
   }
 }
