@@ -186,12 +186,26 @@ __global__ void segment_starts_kernel(const uint32_t* keys, int64_t count, int64
   }
 }
 
-// One thread per (n, c, pixel): grad_x = sum over the pixel's entries, in point order, of w * g.
-template <typename T>
+// grad_x = sum over each pixel's entries, in point order, of w * g; one thread per (n, c, pixel).
+// CHANNEL_FASTEST: thread i = (n * H * W + pix) * C + c, for a gradient whose channels are contiguous
+// (points, whose output is channels-last): a warp then walks one pixel's entries (warp-uniform bounds)
+// and reads each entry's C gradients as one coalesced run instead of a 32-byte sector per value.
+// Otherwise i = (n * C + c) * H * W + pix. Either way each element's sum is the same chain in the same
+// order: the same bits.
+template <typename T, bool CHANNEL_FASTEST>
 __global__ void input_grad_kernel(Geometry g, const T* gy, const int64_t* start, const uint32_t* entries, const T* weights, T* gx) {
   const int64_t plane = g.h * g.w, total = g.n * g.c * plane, p_count = g.ho * g.wo;
   for (int64_t i = int64_t(blockIdx.x) * blockDim.x + threadIdx.x; i < total; i += int64_t(gridDim.x) * blockDim.x) {
-    const int64_t pix = i % plane, nc = i / plane, c = nc % g.c, n = nc / g.c;
+    int64_t n, c, pix;
+    if (CHANNEL_FASTEST) {
+      c = i % g.c;
+      const int64_t gp = i / g.c;
+      n = gp / plane, pix = gp % plane;
+    } else {
+      pix = i % plane;
+      const int64_t nc = i / plane;
+      c = nc % g.c, n = nc / g.c;
+    }
     const int64_t gpix = n * plane + pix;
     T acc = T(0);
     for (int64_t j = start[gpix]; j < start[gpix + 1]; ++j) {
@@ -200,7 +214,7 @@ __global__ void input_grad_kernel(Geometry g, const T* gy, const int64_t* start,
       const T go = gy[n * g.gos[0] + c * g.gos[1] + (p / g.wo) * g.gos[2] + (p % g.wo) * g.gos[3]];
       acc = add_rn(acc, mul_rn(weights[e], go));
     }
-    gx[i] = acc;
+    gx[(n * g.c + c) * plane + pix] = acc;
   }
 }
 
@@ -255,7 +269,10 @@ void input_grad(const Geometry& g, const Tensor& gy, const Tensor& grid, const T
   VIGT_CUDA_CHECK(cub::DeviceRadixSort::SortPairs(scratch, sort_bytes, keys, keys_sorted, entries, entries_sorted, count, 0, end_bit));
   segment_starts_kernel<<<detail::grid_for(pixels + 1), detail::kThreads>>>(keys_sorted, count, pixels, start);
   detail::check_launch("grid_sample segment_starts");
-  input_grad_kernel<T><<<detail::grid_for(gx.numel()), detail::kThreads>>>(g, gy.data<T>(), start, entries_sorted, weights, gx.data<T>());
+  if (g.gos[1] == 1)
+    input_grad_kernel<T, true><<<detail::grid_for(gx.numel()), detail::kThreads>>>(g, gy.data<T>(), start, entries_sorted, weights, gx.data<T>());
+  else
+    input_grad_kernel<T, false><<<detail::grid_for(gx.numel()), detail::kThreads>>>(g, gy.data<T>(), start, entries_sorted, weights, gx.data<T>());
   detail::check_launch("grid_sample input_grad");
 }
 
@@ -320,7 +337,17 @@ void grid_sample_backward(const Tensor& grad_out, const Tensor& x, const Tensor&
     }
     if (grad_grid.defined() && points > 0) {
       check_contiguous_out(grad_grid, grid.shape(), "grid_sample grad_grid");
-      grid_grad_kernel<T><<<detail::grid_for(points), detail::kThreads>>>(g, grad_out.data<T>(), x.data<T>(), grid.data<T>(), grad_grid.data<T>());
+      // A thread walks its point's channels in order: with x and the gradient channels-last those reads
+      // are consecutive in the thread (8 channels a 32-byte sector) instead of one sector per value.
+      // So when the gradient is channels-last (points, as the decoder hands it back), x is read from a
+      // channels-last copy unless it already is one (the forward's rule). Same values, same order.
+      Tensor xl = x;
+      if (g.gos[1] == 1 && x.size(1) > 1 && !is_channels_last(x)) {
+        xl = view::permute(empty({x.size(0), x.size(2), x.size(3), x.size(1)}, x.dtype(), Device::cuda), {0, 3, 1, 2});
+        copy_strided(xl, x);
+      }
+      const Geometry gl = geometry(xl, grid, grad_out, padding, align_corners);
+      grid_grad_kernel<T><<<detail::grid_for(points), detail::kThreads>>>(gl, grad_out.data<T>(), xl.data<T>(), grid.data<T>(), grad_grid.data<T>());
       detail::check_launch("grid_sample grid_grad");
     }
   });
