@@ -284,6 +284,14 @@ bool is_channels_last(const Tensor& t) {
   return t.stride(1) == 1 && t.stride(3) == c && t.stride(2) == w * c && t.stride(0) == h * w * c;
 }
 
+// x itself when it is channels-last, else a channels-last copy (same shape and values, from the pool).
+Tensor channels_last_copy(const Tensor& x) {
+  if (is_channels_last(x)) return x;
+  Tensor xl = view::permute(empty({x.size(0), x.size(2), x.size(3), x.size(1)}, x.dtype(), Device::cuda), {0, 3, 1, 2});
+  copy_strided(xl, x);
+  return xl;
+}
+
 void grid_sample_forward(const Tensor& x, const Tensor& grid, GridPadding padding, bool align_corners, const Tensor& out) {
   check_shapes(x, grid, "grid_sample_forward");
   const Shape out_shape{x.size(0), x.size(1), grid.size(1), grid.size(2)};
@@ -296,11 +304,7 @@ void grid_sample_forward(const Tensor& x, const Tensor& grid, GridPadding paddin
     // x to channels-last first unless it is already: one pass over x (67 MB for the paper's BEV map, ~0.05 ms)
     // buys coalesced taps for every point. The copy goes back to the pool once its kernels are queued
     // (workspace.h's rule: one stream).
-    Tensor xl = x;
-    if (!is_channels_last(x)) {
-      xl = view::permute(empty({x.size(0), x.size(2), x.size(3), x.size(1)}, x.dtype(), Device::cuda), {0, 3, 1, 2});
-      copy_strided(xl, x);
-    }
+    const Tensor xl = channels_last_copy(x);
     const Geometry g = geometry(xl, grid, Tensor(), padding, align_corners);
     const unsigned blocks = detail::grid_for(points * 32);
     VIGT_CUDA_DISPATCH_FLOATING(x.dtype(), "grid_sample", [&] {
@@ -341,11 +345,7 @@ void grid_sample_backward(const Tensor& grad_out, const Tensor& x, const Tensor&
       // are consecutive in the thread (8 channels a 32-byte sector) instead of one sector per value.
       // So when the gradient is channels-last (points, as the decoder hands it back), x is read from a
       // channels-last copy unless it already is one (the forward's rule). Same values, same order.
-      Tensor xl = x;
-      if (g.gos[1] == 1 && x.size(1) > 1 && !is_channels_last(x)) {
-        xl = view::permute(empty({x.size(0), x.size(2), x.size(3), x.size(1)}, x.dtype(), Device::cuda), {0, 3, 1, 2});
-        copy_strided(xl, x);
-      }
+      const Tensor xl = g.gos[1] == 1 && x.size(1) > 1 ? channels_last_copy(x) : x;
       const Geometry gl = geometry(xl, grid, grad_out, padding, align_corners);
       grid_grad_kernel<T><<<detail::grid_for(points), detail::kThreads>>>(gl, grad_out.data<T>(), xl.data<T>(), grid.data<T>(), grad_grid.data<T>());
       detail::check_launch("grid_sample grid_grad");
