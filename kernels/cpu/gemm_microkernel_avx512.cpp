@@ -102,6 +102,7 @@ void sgemm_ukernel_avx512(int64_t k, const float* a, const float* b, float alpha
   // at the start does not work: the A micropanel streaming through L1 evicts it again before the end.
   // So: into L2 now, into L1 kCTail steps before the end.
   constexpr int64_t kCTail = 24;
+  constexpr int64_t kBAhead = 16;
   for (int i = 0; i < m_valid; ++i) {
     _mm_prefetch(reinterpret_cast<const char*>(c + i * ldc), _MM_HINT_T1);
     _mm_prefetch(reinterpret_cast<const char*>(c + i * ldc + 16), _MM_HINT_T1);
@@ -110,6 +111,10 @@ void sgemm_ukernel_avx512(int64_t k, const float* a, const float* b, float alpha
 #pragma GCC unroll 12
   for (int i = 0; i < kMR; ++i) acc[i][0] = acc[i][1] = _mm512_setzero_ps();
   auto step = [&](int64_t p) {
+    // The B micropanel (k x 32, 128 KiB at KC = 1024) is re-read from L2 by every A micropanel, two lines
+    // a step; L1's own prefetchers do not run that far ahead (a model of the IR loop: +5-8 %).
+    _mm_prefetch(reinterpret_cast<const char*>(b + (p + kBAhead) * kNR), _MM_HINT_T0);
+    _mm_prefetch(reinterpret_cast<const char*>(b + (p + kBAhead) * kNR + 16), _MM_HINT_T0);
     const __m512 b0 = _mm512_load_ps(b + p * kNR);
     const __m512 b1 = _mm512_load_ps(b + p * kNR + 16);
 #pragma GCC unroll 12
