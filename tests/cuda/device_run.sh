@@ -21,6 +21,12 @@ if [ "${1:-}" = stage ]; then
      $B/tests/cuda/test_cuda_model $B/tests/cuda/test_cuda_gemm $B/tests/cuda/test_cuda_autocast $B/bench/bench_cuda_attention $B/bench/bench_cuda_model $B/bench/bench_cuda_gemm $B/bin/vigt-train $B/bin/vigt-infer $B/bin/vigt-eval $D/bin/ && strip $D/bin/*
   for l in $(ldd $D/bin/* | awk '/=>/ {print $3}' | sort -u | grep -v -e libcublas -e libcuda.so); do cp -L "$l" $D/lib/; done
   cp -L /lib64/ld-linux-x86-64.so.2 $D/lib/
+  # The NCCL data-parallel path (stage `nccl`): a vigt-train of a build configured with -DVIGT_NCCL=ON,
+  # given as NCCL_TRAIN=path. libnccl (218 MB) does not travel: the device's own (torch's) is used.
+  if [ -n "${NCCL_TRAIN:-}" ]; then
+    cp "$NCCL_TRAIN" $D/bin/vigt-train-nccl && strip $D/bin/vigt-train-nccl
+    for l in $(ldd $D/bin/vigt-train-nccl | awk '/=>/ {print $3}' | sort -u | grep -v -e libcublas -e libcuda.so -e libnccl); do cp -L -n "$l" $D/lib/; done
+  fi
   # compute-sanitizer starts the target itself, with the device's own loader and glibc (newer than
   # this build's): it gets only the non-glibc libraries, on LD_LIBRARY_PATH.
   mkdir -p $D/lib-extra
@@ -57,6 +63,28 @@ if [[ " $S " == *" autocast "* ]]; then  # BF16 autocast: each op against its de
 fi
 if [[ " $S " == *" gtest "* ]]; then  # the CUDA GEMM's own test alone (the tests stage runs it too)
   timeout "${T15:-150}" "${run[@]}" bin/test_cuda_gemm > "$OUT/gemm.log" 2>&1; echo "test_cuda_gemm rc=$?"; summ "$OUT/gemm.log" 10
+fi
+if [[ " $S " == *" nccl "* ]] && [ -x bin/vigt-train-nccl ]; then
+  # The data-parallel trainer on one GPU with one NCCL rank (--dist nccl, no mpirun): the gradients go
+  # through the device buckets and ncclAllReduce, which with one rank is the identity, so the losses
+  # and gradient norms must equal a plain --device cuda run's. The plain run is repeated to show
+  # what run-to-run agreement the GPU path itself has.
+  nccl=$(find / -name libnccl.so.2 -not -path '/proc/*' 2>/dev/null | head -1)
+  echo "libnccl on this machine: ${nccl:-none}"
+  nrun=(./lib/ld-linux-x86-64.so.2 --library-path "$LP:$(dirname "${nccl:-/nonexistent/x}")")
+  for r in plain1 plain2 nccl; do
+    extra=(); [ $r = nccl ] && extra=(--dist nccl --bucket-mb 0.25)
+    timeout "${T17:-120}" "${nrun[@]}" bin/vigt-train-nccl --config "$ROOT/configs/micro.json" --data synth:seed=3,scenes=8 --steps 6 --seed 5 \
+      --device cuda --threads 8 --quiet "${extra[@]}" --out "$OUT/dp_$r" > "$OUT/dp_$r.log" 2>&1; echo "vigt-train $r rc=$?"; grep -E "data parallel|error" "$OUT/dp_$r.log" | head -3
+  done
+  python3 - "$OUT" <<'PY' || true
+import json, sys
+out = sys.argv[1]
+runs = {r: [json.loads(l) for l in open(f"{out}/dp_{r}/metrics.jsonl")] for r in ("plain1", "plain2", "nccl")}
+for k in ("loss", "grad_norm"):
+    a, b, c = ([m[k] for m in runs[r]] for r in ("plain1", "plain2", "nccl"))
+    print(f"{k}: plain == plain again: {a == b}; nccl == plain: {a == c}; worst |nccl - plain| = {max(abs(x - y) for x, y in zip(a, c)):.3g} over {len(c)} steps")
+PY
 fi
 if [[ " $S " == *" model "* ]]; then
   VIGT_CONFIGS_DIR=$ROOT/configs timeout "${T9:-150}" "${run[@]}" bin/test_cuda_model > "$OUT/model.log" 2>&1; echo "test_cuda_model rc=$?"; summ "$OUT/model.log" 20

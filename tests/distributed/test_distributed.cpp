@@ -212,6 +212,36 @@ TEST_CASE("distributed/2 ranks at batch 1 equal 1 process at batch 2 (5 steps, l
   fs::remove_all(d);
 }
 
+// One rank under mpirun takes the whole data-parallel path (gradients packed into the buckets, the
+// all-reduce, the mean written back, the ranks' agreement checks) with the all-reduce the identity
+// and no division: the same arithmetic as a plain process, so the same bits. Any slip in the
+// buckets' offsets or flags (a gradient written to another parameter, a missing one) shows here.
+TEST_CASE("distributed/1 rank under mpirun runs the gradient reducer and trains bit for bit as a plain process") {
+  if (const std::string why = skip_reason(); !why.empty()) {
+    MESSAGE("skipped: " << why);
+    return;
+  }
+  const fs::path d = fresh_dir("one_rank");
+  const fs::path cfg = small_config(d);
+  const fs::path plain = d / "plain", ranked = d / "ranked";
+  REQUIRE(sh(train_args(cfg, plain, 4, 1), d / "plain.log") == 0);
+  const int rc = sh(mpirun(1) + train_args(cfg, ranked, 4, 1) + " --bucket-mb 0.25", d / "ranked.log");
+  const std::string log = read_all(d / "ranked.log");
+  INFO(log);
+  REQUIRE(rc == 0);
+  CHECK(log.find("data parallel: mpi, 1 ranks, global batch 1 (1 per rank)") != std::string::npos);
+  const auto a = metrics(plain), b = metrics(ranked);
+  REQUIRE(a.size() == 4);
+  REQUIRE(b.size() == 4);
+  for (size_t s = 0; s < a.size(); ++s) {
+    CHECK(a[s].loss == b[s].loss);
+    CHECK(a[s].grad_norm == b[s].grad_norm);
+  }
+  const WeightDiff w = weight_diff(vigt::apps::checkpoint_path(plain, 4), vigt::apps::checkpoint_path(ranked, 4));
+  CHECK(w.overall == 0.0);
+  CHECK(a[0].loss != a[3].loss);
+}
+
 TEST_CASE("distributed/a 2-rank run resumes on 1 process (same global batch) and ends where 1 process would") {
   if (const std::string why = skip_reason(); !why.empty()) {
     MESSAGE("skipped: " << why);

@@ -348,13 +348,14 @@ class NcclCommunicator final : public Communicator {
   std::unique_ptr<CommWork> all_reduce_sum_async(float* device_data, size_t count) override {
     struct Work final : CommWork {
       NcclCommunicator* self;
-      cudaEvent_t start = nullptr, end = nullptr;
+      cudaEvent_t ready = nullptr, start = nullptr, end = nullptr;
       Clock::time_point t0;
       void wait() override {
         if (!end) return;
         self->wait_event(end, "all_reduce_sum(f32)", t0);
         float ms = 0;
         if (cudaEventElapsedTime(&ms, start, end) == cudaSuccess) self->busy_s_ += ms / 1e3;
+        cudaEventDestroy(ready);
         cudaEventDestroy(start);
         cudaEventDestroy(end);
         end = nullptr;
@@ -363,8 +364,13 @@ class NcclCommunicator final : public Communicator {
     auto w = std::make_unique<Work>();
     w->self = this;
     w->t0 = Clock::now();
+    check_cuda(cudaEventCreateWithFlags(&w->ready, cudaEventDisableTiming), "cudaEventCreate");
     check_cuda(cudaEventCreate(&w->start), "cudaEventCreate");
     check_cuda(cudaEventCreate(&w->end), "cudaEventCreate");
+    // The engine queues its kernels (the bucket's copies among them) on the legacy default stream, which
+    // a non-blocking stream does not wait for: the all-reduce starts after them.
+    check_cuda(cudaEventRecord(w->ready, cudaStreamLegacy), "cudaEventRecord");
+    check_cuda(cudaStreamWaitEvent(stream_, w->ready, 0), "cudaStreamWaitEvent");
     check_cuda(cudaEventRecord(w->start, stream_), "cudaEventRecord");
     check_nccl(ncclAllReduce(device_data, device_data, count, ncclFloat32, ncclSum, comm_, stream_), "ncclAllReduce");
     check_cuda(cudaEventRecord(w->end, stream_), "cudaEventRecord");
@@ -375,6 +381,11 @@ class NcclCommunicator final : public Communicator {
 
   void broadcast(void* device_data, size_t bytes, int root) override {
     const auto t0 = Clock::now();
+    cudaEvent_t queued;  // as in all_reduce_sum_async: after what the engine queued before
+    check_cuda(cudaEventCreateWithFlags(&queued, cudaEventDisableTiming), "cudaEventCreate");
+    check_cuda(cudaEventRecord(queued, cudaStreamLegacy), "cudaEventRecord");
+    check_cuda(cudaStreamWaitEvent(stream_, queued, 0), "cudaStreamWaitEvent");
+    cudaEventDestroy(queued);
     check_nccl(ncclBroadcast(device_data, device_data, bytes, ncclUint8, root, comm_, stream_), "ncclBroadcast");
     cudaEvent_t e;
     check_cuda(cudaEventCreateWithFlags(&e, cudaEventDisableTiming), "cudaEventCreate");
@@ -514,6 +525,12 @@ std::unique_ptr<Communicator> make_communicator(const CommOptions& options) {
       throw std::runtime_error("--dist single, but launched by " + launched + ": every rank would train alone on the same output");
     return std::make_unique<SingleCommunicator>();
   }
+#ifdef VIGT_HAVE_NCCL
+  // One GPU without a launcher: the NCCL path of G ranks with G = 1, bootstrapped without MPI (the
+  // unique id needs no exchange), so it runs where no mpirun is installed.
+  if (backend == "nccl" && launch.launcher.empty())
+    return std::make_unique<NcclCommunicator>(std::make_unique<SingleCommunicator>(), 0, options.timeout_s);
+#endif
   if (backend == "mpi" || backend == "nccl") {
 #ifdef VIGT_HAVE_MPI
     auto mpi = std::make_unique<MpiCommunicator>(options.timeout_s);

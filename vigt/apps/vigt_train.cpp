@@ -38,6 +38,7 @@
 #include "kernels/cuda/runtime.h"
 #include "nn/optim.h"
 #include "tensor/safetensors.h"
+#include "tensor/view.h"
 #include "vigt/apps/checkpoint.h"
 #include "vigt/apps/dataset.h"
 #include "vigt/apps/distributed.h"
@@ -112,6 +113,10 @@ double seconds_since(std::chrono::steady_clock::time_point t) {
 // them in. Each bucket also carries one flag per parameter (1 where this rank has a gradient): a
 // parameter no rank has a gradient for stays without one, as in a single process, where AdamW then
 // skips it; one that some rank has gets the sum (zeros from the others).
+//
+// A bucket is a flat f32 tensor on the parameters' device, filled and read with the engine's own
+// copies, so the same code reduces host gradients over MPI and device gradients over NCCL (which
+// all-reduces GPU memory in place, on its own stream, after the copies queued before it).
 class GradReducer {
  public:
   GradReducer(Communicator& comm, const std::vector<Tensor>& params, size_t bucket_bytes) : comm_(comm), params_(params) {
@@ -119,6 +124,7 @@ class GradReducer {
     for (size_t k = params.size(); k-- > 0;) {
       const Tensor& p = params[k];
       if (p.dtype() != DType::f32) throw std::runtime_error("data parallelism: parameters must be f32, one is " + std::string(dtype_name(p.dtype())));
+      if (p.device() != params[0].device()) throw std::runtime_error("data parallelism: the parameters are on more than one device");
       index_[p.impl()] = k;
       if (!current.params.empty() && (current.numel + size_t(p.numel())) * sizeof(float) > bucket_bytes) {
         buckets_.push_back(std::move(current));
@@ -128,10 +134,15 @@ class GradReducer {
       current.numel += size_t(p.numel());
     }
     if (!current.params.empty()) buckets_.push_back(std::move(current));
+    const Device device = params.empty() ? Device::cpu : params[0].device();
+    if ((device == Device::cuda) != comm.device_buffers())
+      throw std::runtime_error("--dist " + comm.backend() + " all-reduces " + (comm.device_buffers() ? "GPU" : "host") +
+                               " memory, but the parameters are on the " + (device == Device::cuda ? "GPU" : "CPU") +
+                               ": use --dist nccl with --device cuda, --dist mpi (or auto) with --device cpu");
     slots_.assign(params.size(), {});
     for (size_t b = 0; b < buckets_.size(); ++b) {
       Bucket& bk = buckets_[b];
-      bk.flat.resize(bk.numel + bk.params.size());
+      bk.flat = empty({int64_t(bk.numel + bk.params.size())}, DType::f32, device);
       size_t off = 0;
       for (size_t i = 0; i < bk.params.size(); ++i) {
         slots_[bk.params[i]] = {b, off, bk.numel + i};
@@ -167,25 +178,30 @@ class GradReducer {
     for (size_t k = 0; k < params_.size(); ++k)
       if (!reported_[k]) pack(k);
     const auto t0 = std::chrono::steady_clock::now();
-    const float world = float(comm_.world_size());
+    const double world = double(comm_.world_size());
     for (Bucket& bk : buckets_) {
       bk.work->wait();
+      const std::vector<double> flags = to_vector(view::narrow(bk.flat, 0, int64_t(bk.numel), int64_t(bk.params.size())));
+      // A division, not a multiplication by 1/N: exact for N a power of two, one rounding otherwise.
+      const Tensor sums = view::narrow(bk.flat, 0, 0, int64_t(bk.numel));
+      Tensor mean = sums;
+      if (world != 1) {
+        NoGradGuard no_grad;
+        mean = div(sums, world);
+      }
       for (size_t i = 0; i < bk.params.size(); ++i) {
         const Tensor& p = params_[bk.params[i]];
         const Slot& sl = slots_[bk.params[i]];
-        if (bk.flat[sl.flag] == 0.0f) {  // no rank had a gradient
+        if (flags[i] == 0.0) {  // no rank had a gradient
           p.set_grad(Tensor());
           continue;
         }
         Tensor g = p.grad();
         if (!g.defined() || !g.is_contiguous()) {
-          g = empty(p.shape());
+          g = empty(p.shape(), DType::f32, p.device());
           p.set_grad(g);
         }
-        float* dst = g.data<float>();
-        const float* src = bk.flat.data() + sl.offset;
-        // A division, not a multiplication by 1/N: exact for N a power of two, one rounding otherwise.
-        for (int64_t j = 0; j < p.numel(); ++j) dst[j] = src[j] / world;
+        copy_into(g, slice_of(mean, sl.offset, p));
       }
     }
     return seconds_since(t0);
@@ -195,7 +211,7 @@ class GradReducer {
   struct Bucket {
     std::vector<size_t> params;
     size_t numel = 0;
-    std::vector<float> flat;  // the gradients, then one has-gradient flag per parameter
+    Tensor flat;  // the gradients, then one has-gradient flag per parameter
     size_t ready = 0;
     std::unique_ptr<CommWork> work;
   };
@@ -203,25 +219,24 @@ class GradReducer {
     size_t bucket = 0, offset = 0, flag = 0;
   };
 
+  // Parameter p's part of a flat bucket tensor, shaped as p.
+  static Tensor slice_of(const Tensor& flat, size_t offset, const Tensor& p) {
+    return view::reshape_view(view::narrow(flat, 0, int64_t(offset), p.numel()), p.shape());
+  }
+
   void pack(size_t k) {
     reported_[k] = true;
     const Slot& sl = slots_[k];
     Bucket& bk = buckets_[sl.bucket];
-    Tensor g = params_[k].grad();
-    float* dst = bk.flat.data() + sl.offset;
-    const size_t n = size_t(params_[k].numel());
-    if (g.defined()) {
-      if (!g.is_contiguous()) g = contiguous_copy(g);
-      std::copy(g.data<float>(), g.data<float>() + n, dst);
-      bk.flat[sl.flag] = 1.0f;
-    } else {
-      std::fill(dst, dst + n, 0.0f);
-      bk.flat[sl.flag] = 0.0f;
-    }
+    const Tensor& g = params_[k].grad();
+    const Tensor dst = slice_of(bk.flat, sl.offset, params_[k]);
+    if (g.defined()) copy_into(dst, g);
+    else fill(dst, 0.0);
+    fill(view::narrow(bk.flat, 0, int64_t(sl.flag), 1), g.defined() ? 1.0 : 0.0);
     if (++bk.ready == bk.params.size())
       while (next_launch_ < buckets_.size() && buckets_[next_launch_].ready == buckets_[next_launch_].params.size()) {
         Bucket& go = buckets_[next_launch_++];
-        go.work = comm_.all_reduce_sum_async(go.flat.data(), go.flat.size());
+        go.work = comm_.all_reduce_sum_async(go.flat.data<float>(), size_t(go.flat.numel()));
         launched_++;
         if (in_backward_) launched_early_++;
       }
@@ -250,7 +265,7 @@ struct GradHookScope {
 std::string weights_fingerprint(const model::ViGT& model) {
   std::string all;
   for (const auto& [name, t] : model.state_dict()) {
-    const Tensor c = t.is_contiguous() ? t : contiguous_copy(t);
+    const Tensor c = contiguous_copy(on_device(t, Device::cpu));
     all += name + ":" + fingerprint(c.raw_data(), size_t(c.numel()) * c.element_size()) + ";";
   }
   return fingerprint(all);
@@ -258,7 +273,7 @@ std::string weights_fingerprint(const model::ViGT& model) {
 std::string optimizer_fingerprint(const nn::AdamW& optimizer) {
   std::string all = std::to_string(optimizer.steps_taken()) + ";";
   for (const auto& [name, t] : optimizer.state()) {
-    const Tensor c = t.is_contiguous() ? t : contiguous_copy(t);
+    const Tensor c = contiguous_copy(on_device(t, Device::cpu));
     all += name + ":" + fingerprint(c.raw_data(), size_t(c.numel()) * c.element_size()) + ";";
   }
   return fingerprint(all);
@@ -307,12 +322,17 @@ int main(int argc, char** argv) {
   try {
     comm = make_communicator(comm_options);
     const Device device = device_arg == "cuda" ? Device::cuda : Device::cpu;
-    if (comm->device_buffers())
-      throw CollectiveError("--dist " + comm->backend() + " all-reduces GPU memory, but the data-parallel trainer reduces host gradients: "
-                            "use --dist mpi (or auto) for CPU ranks");
     const int rank = comm->rank(), world = comm->world_size();
-    if (device == Device::cuda && world > 1)
-      throw CollectiveError("--device cuda trains on one GPU; the data-parallel trainer reduces host gradients (run one rank, or --device cpu)");
+    // Every rank reduces its gradients where they live: host memory over MPI, device memory over NCCL.
+    if (comm->device_buffers() && device != Device::cuda)
+      throw CollectiveError("--dist " + comm->backend() + " all-reduces GPU memory: it needs --device cuda (CPU ranks use --dist mpi or auto)");
+    if (device == Device::cuda && world > 1 && !comm->device_buffers())
+      throw CollectiveError("--device cuda with " + std::to_string(world) + " ranks needs --dist nccl (--dist " + comm->backend() +
+                            " all-reduces host memory)");
+    // The gradient reducer and the ranks' agreement checks run whenever a communicator other than the
+    // single process is in use, also for one rank (mpirun -np 1, or --dist nccl on one GPU): the path
+    // of G ranks, with the all-reduce the identity.
+    const bool distributed = comm->backend() != "single";
     if (device == Device::cuda) cuda::init();  // throws, saying why, where there is no GPU or no CUDA in this build
     apps::apply_precision_flags(precision, device);
     const bool lead = rank == 0;  // the rank that writes the run folder and prints
@@ -382,7 +402,7 @@ int main(int argc, char** argv) {
 
     // Every rank must run the same job from the same state: a rank given other arguments, another
     // config or another checkpoint would silently train something else (or deadlock later).
-    if (world > 1)
+    if (distributed)
       check_same_on_all_ranks(*comm, {{"config", fingerprint(run_config_text)},
                                       {"data", fingerprint(data_spec)},
                                       {"seed/steps", fingerprint(std::to_string(seed) + "/" + std::to_string(start_step) + "/" +
@@ -404,7 +424,7 @@ int main(int argc, char** argv) {
       for (int64_t i : validation_indices(*source, tcfg.val_samples)) val_frames.push_back(source->frame(i));
     const std::vector<Tensor> params = model.parameters(/*trainable_only=*/true);
     std::unique_ptr<GradReducer> reducer;
-    if (world > 1) reducer = std::make_unique<GradReducer>(*comm, params, size_t(bucket_mb * 1024 * 1024));
+    if (distributed) reducer = std::make_unique<GradReducer>(*comm, params, size_t(bucket_mb * 1024 * 1024));
     const int64_t global_batch = tcfg.batch_size * tcfg.grad_accum * world;
     if (lead) {
       std::fprintf(stderr, "vigt-train: %s, %lld parameters, data %s (%lld scenes, families:", mcfg.name.c_str(),
@@ -412,7 +432,7 @@ int main(int argc, char** argv) {
       for (const auto& f : loader.families()) std::fprintf(stderr, " %s", f.c_str());
       std::fprintf(stderr, "), %d threads, %s, steps %lld..%lld\n", omp_get_max_threads(),
                    device == Device::cuda ? ("cuda: " + cuda::device_name()).c_str() : "cpu", (long long)start_step, (long long)tcfg.steps);
-      if (world > 1)
+      if (distributed)
         std::fprintf(stderr, "data parallel: %s, %d ranks, global batch %lld (%lld per rank), %zu gradient buckets of <= %.1f MiB\n",
                      comm->backend().c_str(), world, (long long)global_batch, (long long)(global_batch / world), reducer->buckets(), bucket_mb);
     }
@@ -444,7 +464,7 @@ int main(int argc, char** argv) {
       const auto t0 = std::chrono::steady_clock::now();
       // Every rank must hold the same weights, or the checkpoint is one rank's story: verified
       // here (cheap next to writing the file), so a divergence is caught at the latest save.
-      if (world > 1)
+      if (distributed)
         check_same_on_all_ranks(*comm, {{"weights", weights_fingerprint(model)}, {"optimizer state", optimizer_fingerprint(optimizer)}},
                                 "the ranks' models diverged by step " + std::to_string(next_step) + " (a bug: please report it)");
       if (lead) {
@@ -457,7 +477,7 @@ int main(int argc, char** argv) {
     };
 
     // --- the loop ------------------------------------------------------------------------------------
-    for (; step < tcfg.steps && !(world == 1 ? g_stop.load() : interrupted); ++step) {
+    for (; step < tcfg.steps && !(distributed ? interrupted : g_stop.load()); ++step) {
       if (step == stop_after) {
         interrupted = true;
         break;
@@ -533,7 +553,7 @@ int main(int argc, char** argv) {
       nlohmann::json m = {{"step", step}, {"loss", loss_value}, {"lr", lr}, {"grad_norm", grad_norm}, {"time_s", dt},
                           {"data_s", data_wait},
                           {"samples_per_s", samples_per_s}, {"gflops", gflops}, {"mfu", mfu}, {"skipped", skipped}};
-      if (world > 1) {
+      if (distributed) {
         m["ranks"] = world;
         m["comm_wait_s"] = comm_wait;  // rank 0's; the per-rank totals are printed at the end
       }
@@ -580,7 +600,7 @@ int main(int argc, char** argv) {
         std::snprintf(line, sizeof line, "[%s] step %lld/%lld  loss %.4f  |g| %.3f  lr %.2e  %.2f samples/s  %.1f GFLOP/s (MFU %.1f%%)  ETA %s",
                       bar.c_str(), (long long)step + 1, (long long)tcfg.steps, loss_value, grad_norm, lr, samples_per_s, gflops,
                       100 * gflops / tcfg.peak_gflops, format_eta(eta).c_str());
-        if (world > 1) {
+        if (distributed) {
           const size_t used = std::strlen(line);
           std::snprintf(line + used, sizeof line - used, "  comm wait %.0f%%", 100 * comm_wait / dt);
         }
@@ -593,7 +613,7 @@ int main(int argc, char** argv) {
       if (tcfg.checkpoint_every > 0 && (step + 1) % tcfg.checkpoint_every == 0) save(step + 1);
     }
     if (tty) std::fprintf(stderr, "\n");
-    if (world == 1) interrupted = interrupted || g_stop;
+    if (!distributed) interrupted = interrupted || g_stop;
     save(step);
     const double total = seconds_since(t_start);
     timing.total = total;
@@ -604,7 +624,7 @@ int main(int argc, char** argv) {
                               {"time_split_s", {{"data", timing.data}, {"compute", timing.compute}, {"comm_wait", timing.comm_wait},
                                                 {"optimizer", timing.optimizer}, {"validation", timing.validation},
                                                 {"checkpoint", timing.checkpoint}}}};
-    if (world > 1) {
+    if (distributed) {
       // Per-rank timing (docs/distributed.md reads it): every rank's totals, printed by rank 0.
       const CommStats cs = comm->stats();
       nlohmann::json mine = {{"rank", rank},           {"data_s", timing.data},         {"compute_s", timing.compute},
@@ -639,7 +659,7 @@ int main(int argc, char** argv) {
       if (lead) std::fprintf(stderr, "interrupted: saved %s; continue with --resume %s\n", checkpoint_path(out_dir, step).string().c_str(), out_dir.c_str());
       return 130;
     }
-    if (lead && world == 1)
+    if (lead && !distributed)
       std::fprintf(stderr, "time (s): data wait %.1f, forward+backward %.1f, optimizer %.1f, validation %.1f, checkpoints %.1f\n", timing.data,
                    timing.compute, timing.optimizer, timing.validation, timing.checkpoint);
     if (lead) std::fprintf(stderr, "done: %lld steps in %.1f s; results in %s (metrics.jsonl, summary.json, checkpoints)\n", (long long)step, total, out_dir.c_str());
