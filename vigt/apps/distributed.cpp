@@ -348,14 +348,13 @@ class NcclCommunicator final : public Communicator {
   std::unique_ptr<CommWork> all_reduce_sum_async(float* device_data, size_t count) override {
     struct Work final : CommWork {
       NcclCommunicator* self;
-      cudaEvent_t ready = nullptr, start = nullptr, end = nullptr;
+      cudaEvent_t start = nullptr, end = nullptr;
       Clock::time_point t0;
       void wait() override {
         if (!end) return;
         self->wait_event(end, "all_reduce_sum(f32)", t0);
         float ms = 0;
         if (cudaEventElapsedTime(&ms, start, end) == cudaSuccess) self->busy_s_ += ms / 1e3;
-        cudaEventDestroy(ready);
         cudaEventDestroy(start);
         cudaEventDestroy(end);
         end = nullptr;
@@ -364,13 +363,9 @@ class NcclCommunicator final : public Communicator {
     auto w = std::make_unique<Work>();
     w->self = this;
     w->t0 = Clock::now();
-    check_cuda(cudaEventCreateWithFlags(&w->ready, cudaEventDisableTiming), "cudaEventCreate");
     check_cuda(cudaEventCreate(&w->start), "cudaEventCreate");
     check_cuda(cudaEventCreate(&w->end), "cudaEventCreate");
-    // The engine queues its kernels (the bucket's copies among them) on the legacy default stream, which
-    // a non-blocking stream does not wait for: the all-reduce starts after them.
-    check_cuda(cudaEventRecord(w->ready, cudaStreamLegacy), "cudaEventRecord");
-    check_cuda(cudaStreamWaitEvent(stream_, w->ready, 0), "cudaStreamWaitEvent");
+    after_engine_work();
     check_cuda(cudaEventRecord(w->start, stream_), "cudaEventRecord");
     check_nccl(ncclAllReduce(device_data, device_data, count, ncclFloat32, ncclSum, comm_, stream_), "ncclAllReduce");
     check_cuda(cudaEventRecord(w->end, stream_), "cudaEventRecord");
@@ -381,11 +376,7 @@ class NcclCommunicator final : public Communicator {
 
   void broadcast(void* device_data, size_t bytes, int root) override {
     const auto t0 = Clock::now();
-    cudaEvent_t queued;  // as in all_reduce_sum_async: after what the engine queued before
-    check_cuda(cudaEventCreateWithFlags(&queued, cudaEventDisableTiming), "cudaEventCreate");
-    check_cuda(cudaEventRecord(queued, cudaStreamLegacy), "cudaEventRecord");
-    check_cuda(cudaStreamWaitEvent(stream_, queued, 0), "cudaStreamWaitEvent");
-    cudaEventDestroy(queued);
+    after_engine_work();
     check_nccl(ncclBroadcast(device_data, device_data, bytes, ncclUint8, root, comm_, stream_), "ncclBroadcast");
     cudaEvent_t e;
     check_cuda(cudaEventCreateWithFlags(&e, cudaEventDisableTiming), "cudaEventCreate");
@@ -421,6 +412,16 @@ class NcclCommunicator final : public Communicator {
   }
   void check_nccl(ncclResult_t r, const char* what) {
     if (r != ncclSuccess && r != ncclInProgress) throw std::runtime_error(std::string("nccl backend: ") + what + ": " + ncclGetErrorString(r));
+  }
+
+  // The engine queues its kernels (a bucket's copies among them) on the legacy default stream, which
+  // a non-blocking stream does not wait for: what is queued on stream_ next starts after them.
+  void after_engine_work() {
+    cudaEvent_t queued;
+    check_cuda(cudaEventCreateWithFlags(&queued, cudaEventDisableTiming), "cudaEventCreate");
+    check_cuda(cudaEventRecord(queued, cudaStreamLegacy), "cudaEventRecord");
+    check_cuda(cudaStreamWaitEvent(stream_, queued, 0), "cudaStreamWaitEvent");
+    cudaEventDestroy(queued);  // the wait keeps the event's state at record time
   }
 
   // Polls until the communicator is ready, failing on an asynchronous NCCL error or the deadline.
