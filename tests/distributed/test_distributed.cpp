@@ -229,7 +229,7 @@ TEST_CASE("distributed/1 rank under mpirun runs the gradient reducer and trains 
   const std::string log = read_all(d / "ranked.log");
   INFO(log);
   REQUIRE(rc == 0);
-  CHECK(log.find("data parallel: mpi, 1 ranks, global batch 1 (1 per rank)") != std::string::npos);
+  CHECK(log.find("data parallel: mpi, 1 rank, global batch 1 (1 per rank)") != std::string::npos);
   const auto a = metrics(plain), b = metrics(ranked);
   REQUIRE(a.size() == 4);
   REQUIRE(b.size() == 4);

@@ -433,8 +433,8 @@ int main(int argc, char** argv) {
       std::fprintf(stderr, "), %d threads, %s, steps %lld..%lld\n", omp_get_max_threads(),
                    device == Device::cuda ? ("cuda: " + cuda::device_name()).c_str() : "cpu", (long long)start_step, (long long)tcfg.steps);
       if (distributed)
-        std::fprintf(stderr, "data parallel: %s, %d ranks, global batch %lld (%lld per rank), %zu gradient buckets of <= %.1f MiB\n",
-                     comm->backend().c_str(), world, (long long)global_batch, (long long)(global_batch / world), reducer->buckets(), bucket_mb);
+        std::fprintf(stderr, "data parallel: %s, %d rank%s, global batch %lld (%lld per rank), %zu gradient buckets of <= %.1f MiB\n",
+                     comm->backend().c_str(), world, world == 1 ? "" : "s", (long long)global_batch, (long long)(global_batch / world), reducer->buckets(), bucket_mb);
     }
     // --inject-fault RANK:STEP:hang|exit (the tests' dead or stuck rank).
     int fault_rank = -1;
