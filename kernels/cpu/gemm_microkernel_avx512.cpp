@@ -112,7 +112,7 @@ void sgemm_ukernel_avx512(int64_t k, const float* a, const float* b, float alpha
   for (int i = 0; i < kMR; ++i) acc[i][0] = acc[i][1] = _mm512_setzero_ps();
   auto step = [&](int64_t p) {
     // The B micropanel (k x 32, 128 KiB at KC = 1024) is re-read from L2 by every A micropanel, two lines
-    // a step; L1's own prefetchers do not run that far ahead (a model of the IR loop: +5-8 %).
+    // a step; L1's own prefetchers do not run that far ahead (+3 % at 1024^3 here, bench/NOTES.md session 14).
     _mm_prefetch(reinterpret_cast<const char*>(b + (p + kBAhead) * kNR), _MM_HINT_T0);
     _mm_prefetch(reinterpret_cast<const char*>(b + (p + kBAhead) * kNR + 16), _MM_HINT_T0);
     const __m512 b0 = _mm512_load_ps(b + p * kNR);

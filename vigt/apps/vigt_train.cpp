@@ -134,11 +134,7 @@ class GradReducer {
       current.numel += size_t(p.numel());
     }
     if (!current.params.empty()) buckets_.push_back(std::move(current));
-    const Device device = params.empty() ? Device::cpu : params[0].device();
-    if ((device == Device::cuda) != comm.device_buffers())
-      throw std::runtime_error("--dist " + comm.backend() + " all-reduces " + (comm.device_buffers() ? "GPU" : "host") +
-                               " memory, but the parameters are on the " + (device == Device::cuda ? "GPU" : "CPU") +
-                               ": use --dist nccl with --device cuda, --dist mpi (or auto) with --device cpu");
+    const Device device = params.empty() ? Device::cpu : params[0].device();  // main() checked it suits comm
     slots_.assign(params.size(), {});
     for (size_t b = 0; b < buckets_.size(); ++b) {
       Bucket& bk = buckets_[b];
@@ -323,16 +319,15 @@ int main(int argc, char** argv) {
     comm = make_communicator(comm_options);
     const Device device = device_arg == "cuda" ? Device::cuda : Device::cpu;
     const int rank = comm->rank(), world = comm->world_size();
-    // Every rank reduces its gradients where they live: host memory over MPI, device memory over NCCL.
-    if (comm->device_buffers() && device != Device::cuda)
-      throw CollectiveError("--dist " + comm->backend() + " all-reduces GPU memory: it needs --device cuda (CPU ranks use --dist mpi or auto)");
-    if (device == Device::cuda && world > 1 && !comm->device_buffers())
-      throw CollectiveError("--device cuda with " + std::to_string(world) + " ranks needs --dist nccl (--dist " + comm->backend() +
-                            " all-reduces host memory)");
     // The gradient reducer and the ranks' agreement checks run whenever a communicator other than the
     // single process is in use, also for one rank (mpirun -np 1, or --dist nccl on one GPU): the path
     // of G ranks, with the all-reduce the identity.
     const bool distributed = comm->backend() != "single";
+    // Every rank reduces its gradients where they live: host memory over MPI, device memory over NCCL.
+    if (distributed && (device == Device::cuda) != comm->device_buffers())
+      throw CollectiveError("--dist " + comm->backend() + " all-reduces " + (comm->device_buffers() ? "GPU" : "host") +
+                            " memory, but this run trains on the " + (device == Device::cuda ? "GPU" : "CPU") +
+                            ": use --dist nccl with --device cuda, --dist mpi (or auto) with --device cpu");
     if (device == Device::cuda) cuda::init();  // throws, saying why, where there is no GPU or no CUDA in this build
     apps::apply_precision_flags(precision, device);
     const bool lead = rank == 0;  // the rank that writes the run folder and prints
