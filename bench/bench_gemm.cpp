@@ -40,9 +40,23 @@ struct Case {
   bool tn = false;  // A stored k x m (op(A) = A^T), else m x k: a Linear's weight gradient g^T x
 };
 
+// 64-byte aligned, as the engine's tensors are (tensor/allocator.h): a plain std::vector of this size comes
+// from mmap at 16 bytes past a page, so every 64-byte vector load would straddle two cache lines
+// (96 batched 64^3 products: ~10 % slower for vigt's no-pack path that way, bench/NOTES.md session 15).
+template <typename T>
+struct Aligned64 {
+  using value_type = T;
+  Aligned64() = default;
+  template <typename U>
+  Aligned64(const Aligned64<U>&) {}
+  T* allocate(size_t n) { return static_cast<T*>(::operator new(n * sizeof(T), std::align_val_t(64))); }
+  void deallocate(T* p, size_t) { ::operator delete(p, std::align_val_t(64)); }
+  bool operator==(const Aligned64&) const { return true; }
+};
+
 // Inputs and output of one case, allocated once per benchmark and reused by every iteration.
 struct Buffers {
-  std::vector<float> a, b, c;
+  std::vector<float, Aligned64<float>> a, b, c;
   Buffers(size_t na, size_t nb, size_t nc) : a(na), b(nb), c(nc) {
     std::mt19937 rng(1);
     std::uniform_real_distribution<float> u(-1.0f, 1.0f);

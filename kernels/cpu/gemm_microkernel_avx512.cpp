@@ -31,22 +31,23 @@ inline __mmask16 lane_mask(int valid) {  // the first `valid` of 16 lanes (valid
 // C rows [0, rows) = alpha * acc + beta * C, masked to the valid columns. Full-width vectors use plain
 // loads and stores (masked stores are slower on Zen); the arithmetic is the same for full and edge tiles,
 // so an element's rounding never depends on its position in the grid.
+// masks[v]: the valid lanes of vector v (columns 16v .. 16v + 15 of the tile).
 template <int MR, int NV>
 __attribute__((always_inline)) inline void store_tile(__m512 (&acc)[MR][NV], float alpha, float beta, float* c, int64_t ldc, int rows,
-                       __mmask16 m0, __mmask16 m1, const float* bias = nullptr) {
+                       const __mmask16 (&masks)[NV], const float* bias = nullptr) {
   const __m512 va = _mm512_set1_ps(alpha), vb = _mm512_set1_ps(beta);
-  const __mmask16 masks[2] = {m0, m1};
-  const bool full = m0 == 0xFFFF && (NV == 1 || m1 == 0xFFFF);
+  bool full = true;
+  for (int v = 0; v < NV; ++v) full = full && masks[v] == 0xFFFF;
   if (bias) {
     // The linear layer's bias, added after alpha/beta (the same rounding as a bias copied into C and
     // accumulated with beta = 1). Loaded once per tile, masked to the valid columns.
     __m512 bv[NV];
-#pragma GCC unroll 2
+#pragma GCC unroll 4
     for (int v = 0; v < NV; ++v) bv[v] = _mm512_maskz_loadu_ps(masks[v], bias + 16 * v);
 #pragma GCC unroll 12
     for (int i = 0; i < MR; ++i) {
       if (i >= rows) break;
-#pragma GCC unroll 2
+#pragma GCC unroll 4
       for (int v = 0; v < NV; ++v) {
         float* p = c + i * ldc + 16 * v;
         const __m512 scaled = _mm512_mul_ps(va, acc[i][v]);
@@ -63,14 +64,14 @@ __attribute__((always_inline)) inline void store_tile(__m512 (&acc)[MR][NV], flo
 #pragma GCC unroll 12
     for (int i = 0; i < MR; ++i) {
       if (i >= rows) break;
-#pragma GCC unroll 2
+#pragma GCC unroll 4
       for (int v = 0; v < NV; ++v) _mm512_storeu_ps(c + i * ldc + 16 * v, _mm512_mul_ps(va, acc[i][v]));
     }
   } else if (full) {
 #pragma GCC unroll 12
     for (int i = 0; i < MR; ++i) {
       if (i >= rows) break;
-#pragma GCC unroll 2
+#pragma GCC unroll 4
       for (int v = 0; v < NV; ++v) {
         float* p = c + i * ldc + 16 * v;
         _mm512_storeu_ps(p, _mm512_fmadd_ps(vb, _mm512_loadu_ps(p), _mm512_mul_ps(va, acc[i][v])));
@@ -82,7 +83,7 @@ __attribute__((always_inline)) inline void store_tile(__m512 (&acc)[MR][NV], flo
 #pragma GCC unroll 12
     for (int i = 0; i < MR; ++i) {
       if (i >= rows) break;
-#pragma GCC unroll 2
+#pragma GCC unroll 4
       for (int v = 0; v < NV; ++v) {
         float* p = c + i * ldc + 16 * v;
         const __m512 scaled = _mm512_mul_ps(va, acc[i][v]);
@@ -131,7 +132,8 @@ void sgemm_ukernel_avx512(int64_t k, const float* a, const float* b, float alpha
     _mm_prefetch(reinterpret_cast<const char*>(c + i * ldc + 16), _MM_HINT_T0);
   }
   for (int64_t p = k_main; p < k; ++p) step(p);
-  store_tile<kMR, 2>(acc, alpha, beta, c, ldc, m_valid, lane_mask(n_valid), lane_mask(n_valid - 16), bias);
+  const __mmask16 masks[2] = {lane_mask(n_valid), lane_mask(n_valid - 16)};
+  store_tile<kMR, 2>(acc, alpha, beta, c, ldc, m_valid, masks, bias);
 }
 
 // Double-precision 12 x 16 packed microkernel (8 doubles per zmm; same register budget and reasoning as
@@ -275,96 +277,133 @@ void sgemm_pack_b_avx512(const GemmArgs<float>& g, int64_t j0, int64_t nv, int64
 // ---------------------------------------------------------------------------------------------
 // No-pack path: for small and skinny products (decoder widths 16-64, per-head attention, 64^3 batches)
 // packing costs as much as the math. A is read in place (broadcasts through its strides), B rows are
-// read with masked loads, one tile of up to 12 x 32 at a time over the whole k (k <= kDirectMaxK, so
-// the k x 32 strip of B stays in L1/L2 while the row tiles pass over it).
+// read with vector loads, one register tile over the whole k (k <= kDirectMaxK, so the strip of B stays
+// in L1/L2 while the row tiles pass over it). Each element of C is one FMA chain over p = 0 .. k-1, so
+// the tile shape (and the thread split) never changes a result.
+//
+// Two tile shapes, both 24 accumulators: 12 x 32 for n <= 32, else 6 x 64. Per k step the 6 x 64 tile
+// loads 4 B vectors + 6 broadcasts (10 loads per 24 FMAs, against 14 for 12 x 32) and reads each B row
+// whole (256 contiguous bytes at n = 64), which the prefetchers stream better than the 12 x 32 tile's
+// two half rows. 96 batched 64^3 products (bench/NOTES.md, session 15): 116 -> 136 GFLOP/s.
 namespace {
 
-// ROWS x (16*NV) tile at C(i0, j0). A_CONTIG_K: op(A) rows are contiguous in k (cs_a == 1); otherwise
-// columns are (rs_a == 1) or general strides.
-// B rows of the tile are at bp + p*ldb (the caller resolves whether B is read in place or from panels).
+constexpr int kWideRows = 6;   // rows of the 6 x 64 tile
+constexpr int kWideCols = 64;
+
+// Where the tile's B rows are: columns [0, 32) of row p at lo + p*ldb, columns [32, 64) at hi + p*ldb
+// (B in place: hi = lo + 32; B packed: the next 32-column panel).
+struct DirectB {
+  const float* lo;
+  const float* hi;
+  int64_t ldb;
+};
+
+// ROWS x (16*NV) tile at C(i0, j0), NV in 1..4; vectors 0 .. NV-2 are full, the last one has `last`
+// valid lanes. A_CONTIG_K: op(A) rows are contiguous in k (cs_a == 1); otherwise columns are
+// (rs_a == 1) or general strides.
 template <int ROWS, int NV, bool A_CONTIG_K>
-void direct_tile(const GemmArgs<float>& g, int64_t i0, int64_t j0, const float* bp, int64_t ldb, __mmask16 m0,
-                 __mmask16 m1) {
+void direct_tile(const GemmArgs<float>& g, int64_t i0, int64_t j0, DirectB bsrc, __mmask16 last) {
   __m512 acc[ROWS][NV];
 #pragma GCC unroll 12
   for (int i = 0; i < ROWS; ++i) {
-    acc[i][0] = _mm512_setzero_ps();
-    if constexpr (NV == 2) acc[i][NV - 1] = _mm512_setzero_ps();
+#pragma GCC unroll 4
+    for (int v = 0; v < NV; ++v) acc[i][v] = _mm512_setzero_ps();
   }
   // Everything the loop needs in locals, and one explicit statement per accumulator: otherwise GCC
   // keeps acc in memory and stores all of it every iteration.
   const float* a = g.a + i0 * g.rs_a;
-  const float* b = bp;
-  const int64_t rs_a = g.rs_a, cs_a = g.cs_a, k = g.k;
-  {
-    // The tile's C lines fetched for writing while the k loop runs: batches of small products (96 x 64^3,
-    // 4.7 MB, outside L2) otherwise stall on C's write misses at the store (bench_gemm: +5 % there).
-    float* c = g.c + i0 * g.ldc + j0;
-    for (int i = 0; i < ROWS; ++i) {
-      _m_prefetchw(c + i * g.ldc);
-      if constexpr (NV == 2) _m_prefetchw(c + i * g.ldc + 16);
-    }
-  }
+  const float* lo = bsrc.lo;
+  const float* hi = bsrc.hi;
+  const int64_t rs_a = g.rs_a, cs_a = g.cs_a, k = g.k, ldb = bsrc.ldb;
+  // Only the last vector can be partial: the others load unmasked (a masked load costs this loop ~3 %).
+  auto load = [last](int v, const float* src) {
+    return v == NV - 1 ? _mm512_maskz_loadu_ps(last, src) : _mm512_loadu_ps(src);
+  };
+  // The tile's C lines are fetched for writing while the k loop runs, one line per k step: batches of
+  // small products (96 x 64^3, 4.7 MB, outside L2) otherwise stall on C's write misses at the store
+  // (Zen 5: +5 %), but all ROWS x NV lines at once fill the core's miss buffers ahead of the A and B
+  // loads (Intel Xeon here: 8 % slower than no prefetch at all; one a step: 5 % faster than none).
+  float* const c_tile = g.c + i0 * g.ldc + j0;
+  const int64_t c_lines = std::min<int64_t>(k, ROWS * NV);
   for (int64_t p = 0; p < k; ++p) {
-    const __m512 b0 = _mm512_maskz_loadu_ps(m0, b);
-    const __m512 b1 = NV == 2 ? _mm512_maskz_loadu_ps(m1, b + 16) : b0;
+    if (p < c_lines) _m_prefetchw(c_tile + (p / NV) * g.ldc + 16 * (p % NV));
+    const __m512 b0 = load(0, lo);
+    const __m512 b1 = NV > 1 ? load(1, lo + 16) : b0;
+    const __m512 b2 = NV > 2 ? load(2, hi) : b0;
+    const __m512 b3 = NV > 3 ? load(3, hi + 16) : b0;
 #pragma GCC unroll 12
     for (int i = 0; i < ROWS; ++i) {
       const __m512 ai = _mm512_set1_ps(A_CONTIG_K ? a[i * rs_a + p] : a[i * rs_a + p * cs_a]);
       acc[i][0] = _mm512_fmadd_ps(ai, b0, acc[i][0]);
-      if constexpr (NV == 2) acc[i][NV - 1] = _mm512_fmadd_ps(ai, b1, acc[i][NV - 1]);
+      if constexpr (NV > 1) acc[i][1] = _mm512_fmadd_ps(ai, b1, acc[i][1]);
+      if constexpr (NV > 2) acc[i][2] = _mm512_fmadd_ps(ai, b2, acc[i][2]);
+      if constexpr (NV > 3) acc[i][3] = _mm512_fmadd_ps(ai, b3, acc[i][3]);
     }
-    b += ldb;
+    lo += ldb;
+    hi += ldb;
   }
-  store_tile<ROWS, NV>(acc, g.alpha, g.beta, g.c + i0 * g.ldc + j0, g.ldc, ROWS, m0, m1, g.bias ? g.bias + j0 : nullptr);
+  __mmask16 masks[NV];
+  for (int v = 0; v < NV; ++v) masks[v] = v == NV - 1 ? last : __mmask16(0xFFFF);
+  store_tile<ROWS, NV>(acc, g.alpha, g.beta, g.c + i0 * g.ldc + j0, g.ldc, ROWS, masks, g.bias ? g.bias + j0 : nullptr);
 }
 
 template <int NV, bool A_CONTIG_K>
-void direct_rows(const GemmArgs<float>& g, int rows, int64_t i0, int64_t j0, const float* bp, int64_t ldb,
-                 __mmask16 m0, __mmask16 m1) {
-  switch (rows) {
-    case 12: return direct_tile<12, NV, A_CONTIG_K>(g, i0, j0, bp, ldb, m0, m1);
-    case 11: return direct_tile<11, NV, A_CONTIG_K>(g, i0, j0, bp, ldb, m0, m1);
-    case 10: return direct_tile<10, NV, A_CONTIG_K>(g, i0, j0, bp, ldb, m0, m1);
-    case 9: return direct_tile<9, NV, A_CONTIG_K>(g, i0, j0, bp, ldb, m0, m1);
-    case 8: return direct_tile<8, NV, A_CONTIG_K>(g, i0, j0, bp, ldb, m0, m1);
-    case 7: return direct_tile<7, NV, A_CONTIG_K>(g, i0, j0, bp, ldb, m0, m1);
-    case 6: return direct_tile<6, NV, A_CONTIG_K>(g, i0, j0, bp, ldb, m0, m1);
-    case 5: return direct_tile<5, NV, A_CONTIG_K>(g, i0, j0, bp, ldb, m0, m1);
-    case 4: return direct_tile<4, NV, A_CONTIG_K>(g, i0, j0, bp, ldb, m0, m1);
-    case 3: return direct_tile<3, NV, A_CONTIG_K>(g, i0, j0, bp, ldb, m0, m1);
-    case 2: return direct_tile<2, NV, A_CONTIG_K>(g, i0, j0, bp, ldb, m0, m1);
-    default: return direct_tile<1, NV, A_CONTIG_K>(g, i0, j0, bp, ldb, m0, m1);
+void direct_rows(const GemmArgs<float>& g, int rows, int64_t i0, int64_t j0, DirectB bsrc, __mmask16 last) {
+  if constexpr (NV <= 2) {  // up to 12 rows
+    switch (rows) {
+      case 12: return direct_tile<12, NV, A_CONTIG_K>(g, i0, j0, bsrc, last);
+      case 11: return direct_tile<11, NV, A_CONTIG_K>(g, i0, j0, bsrc, last);
+      case 10: return direct_tile<10, NV, A_CONTIG_K>(g, i0, j0, bsrc, last);
+      case 9: return direct_tile<9, NV, A_CONTIG_K>(g, i0, j0, bsrc, last);
+      case 8: return direct_tile<8, NV, A_CONTIG_K>(g, i0, j0, bsrc, last);
+      case 7: return direct_tile<7, NV, A_CONTIG_K>(g, i0, j0, bsrc, last);
+      default: break;
+    }
+  }
+  switch (rows) {  // up to kWideRows rows
+    case 6: return direct_tile<6, NV, A_CONTIG_K>(g, i0, j0, bsrc, last);
+    case 5: return direct_tile<5, NV, A_CONTIG_K>(g, i0, j0, bsrc, last);
+    case 4: return direct_tile<4, NV, A_CONTIG_K>(g, i0, j0, bsrc, last);
+    case 3: return direct_tile<3, NV, A_CONTIG_K>(g, i0, j0, bsrc, last);
+    case 2: return direct_tile<2, NV, A_CONTIG_K>(g, i0, j0, bsrc, last);
+    default: return direct_tile<1, NV, A_CONTIG_K>(g, i0, j0, bsrc, last);
   }
 }
 
-// Row tiles outer, column strips inner: the 12 x k strip of A is read from memory once and then from L1
-// for the remaining strips, while B (k x n, at most kDirectMaxK x ... small here) stays in L1/L2.
+// Row tiles outer, column strips inner: the strip of A (tile rows x k) is read from memory once and then
+// from L1 for the remaining strips, while B (k x n, at most kDirectMaxK x ... small here) stays in L1/L2.
 template <bool A_CONTIG_K>
 void direct_range(const GemmArgs<float>& g, int64_t m_begin, int64_t m_end, const float* b_panels) {
-  // Skinny products (n <= 64) stream A from memory at ~1 byte per 8-16 flops; fetching the next row
-  // tile into L2 while this one computes keeps that off the critical path.
-  const bool prefetch_a = A_CONTIG_K && g.n <= 64;
+  const bool wide = g.n > kNR;
+  const int64_t tile_rows = wide ? kWideRows : kMR, strip_cols = wide ? kWideCols : kNR;
+  // Skinny products (n <= 32) stream A from memory at ~1 byte per 8-16 flops; fetching the next row
+  // tile into L2 while this one computes keeps that off the critical path (65536 x 16 x 64: +5 %). With
+  // the wide tile the burst of prefetches only competes with B's and C's misses (65536 x 64 x 64 and
+  // 96 batched 64^3: 3-4 % slower with it), so it is left out there.
+  const bool prefetch_a = A_CONTIG_K && !wide;
   const int64_t lines_per_row = (g.k + 15) / 16;
-  for (int64_t i0 = m_begin; i0 < m_end; i0 += kMR) {
-    const int rows = int(std::min<int64_t>(kMR, m_end - i0));
-    if (prefetch_a && i0 + kMR < m_end) {
-      const int next_rows = int(std::min<int64_t>(kMR, m_end - i0 - kMR));
-      for (int i = 0; i < next_rows; ++i) {
-        const float* row = g.a + (i0 + kMR + i) * g.rs_a;
+  for (int64_t i0 = m_begin; i0 < m_end; i0 += tile_rows) {
+    const int rows = int(std::min<int64_t>(tile_rows, m_end - i0));
+    if (prefetch_a && i0 + tile_rows < m_end) {
+      const int64_t next_rows = std::min<int64_t>(tile_rows, m_end - i0 - tile_rows);
+      for (int64_t i = 0; i < next_rows; ++i) {
+        const float* row = g.a + (i0 + tile_rows + i) * g.rs_a;
         for (int64_t l = 0; l < lines_per_row; ++l)
           _mm_prefetch(reinterpret_cast<const char*>(row + 16 * l), _MM_HINT_T1);
       }
     }
-    for (int64_t j0 = 0; j0 < g.n; j0 += kNR) {
-      const int nv = int(std::min<int64_t>(kNR, g.n - j0));
-      const __mmask16 m0 = lane_mask(nv), m1 = lane_mask(nv - 16);
-      const float* bp = b_panels ? b_panels + j0 * g.k : g.b + j0;
-      const int64_t ldb = b_panels ? kNR : g.rs_b;
-      if (nv > 16)
-        direct_rows<2, A_CONTIG_K>(g, rows, i0, j0, bp, ldb, m0, m1);
-      else
-        direct_rows<1, A_CONTIG_K>(g, rows, i0, j0, bp, ldb, m0, m1);
+    for (int64_t j0 = 0; j0 < g.n; j0 += strip_cols) {
+      const int nv = int(std::min<int64_t>(strip_cols, g.n - j0));
+      const __mmask16 last = lane_mask(nv - 16 * ((nv - 1) / 16));
+      // Panels are 32 columns wide, one after another (k x 32 each), so panel j0 / 32 starts at j0 * k.
+      const DirectB bsrc = b_panels ? DirectB{b_panels + j0 * g.k, b_panels + (j0 + kNR) * g.k, kNR}
+                                    : DirectB{g.b + j0, g.b + j0 + kNR, g.rs_b};
+      switch ((nv + 15) / 16) {
+        case 4: direct_rows<4, A_CONTIG_K>(g, rows, i0, j0, bsrc, last); break;
+        case 3: direct_rows<3, A_CONTIG_K>(g, rows, i0, j0, bsrc, last); break;
+        case 2: direct_rows<2, A_CONTIG_K>(g, rows, i0, j0, bsrc, last); break;
+        default: direct_rows<1, A_CONTIG_K>(g, rows, i0, j0, bsrc, last); break;
+      }
     }
   }
 }
