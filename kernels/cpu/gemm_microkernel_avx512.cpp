@@ -281,7 +281,7 @@ void sgemm_pack_b_avx512(const GemmArgs<float>& g, int64_t j0, int64_t nv, int64
 // in L1/L2 while the row tiles pass over it). Each element of C is one FMA chain over p = 0 .. k-1, so
 // the tile shape (and the thread split) never changes a result.
 //
-// Two tile shapes, both 24 accumulators: 12 x 32 for n <= 32, else 6 x 64. Per k step the 6 x 64 tile
+// Two tile shapes, both 24 accumulators: 6 x 64 for n > 32 and m >= 48, else 12 x 32. Per k step the 6 x 64 tile
 // loads 4 B vectors + 6 broadcasts (10 loads per 24 FMAs, against 14 for 12 x 32) and reads each B row
 // whole (256 contiguous bytes at n = 64), which the prefetchers stream better than the 12 x 32 tile's
 // two half rows. 96 batched 64^3 products (bench/NOTES.md, session 15): 116 -> 136 GFLOP/s.
@@ -289,6 +289,7 @@ namespace {
 
 constexpr int kWideRows = 6;   // rows of the 6 x 64 tile
 constexpr int kWideCols = 64;
+constexpr int64_t kWideMinRows = 48;
 
 // Where the tile's B rows are: columns [0, 32) of row p at lo + p*ldb, columns [32, 64) at hi + p*ldb
 // (B in place: hi = lo + 32; B packed: the next 32-column panel).
@@ -374,7 +375,10 @@ void direct_rows(const GemmArgs<float>& g, int rows, int64_t i0, int64_t j0, Dir
 // from L1 for the remaining strips, while B (k x n, at most kDirectMaxK x ... small here) stays in L1/L2.
 template <bool A_CONTIG_K>
 void direct_range(const GemmArgs<float>& g, int64_t m_begin, int64_t m_end, const float* b_panels) {
-  const bool wide = g.n > kNR;
+  // The wide tile needs rows to pay: its B strip is re-read once per 6 rows instead of once per 12, and
+  // at few rows with many columns B outgrows L1 (32 x 288 x 64: B is 72 KiB), so that re-reading comes
+  // from L2 (5 % slower wide there, bench/NOTES.md session 15).
+  const bool wide = g.n > kNR && g.m >= kWideMinRows;
   const int64_t tile_rows = wide ? kWideRows : kMR, strip_cols = wide ? kWideCols : kNR;
   // Skinny products (n <= 32) stream A from memory at ~1 byte per 8-16 flops; fetching the next row
   // tile into L2 while this one computes keeps that off the critical path (65536 x 16 x 64: +5 %). With

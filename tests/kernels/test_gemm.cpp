@@ -180,8 +180,11 @@ TEST_CASE("gemm/sgemm exact at the real block sizes") {
   // Straddle the shipped tables (avx512 KC=1024, MC=120, NC=1536; avx2 KC=256, MC=168, NC=4080; portable
   // KC=256, MC=192, NC=4096), the no-pack path's limits (k <= 512; n <= 64, or m*k <= 64K and n <= 1024) and MR/NR of each
   // kernel. k stays <= 1025, so |sums| <= 16*1025 < 2^24 and the exactness argument holds.
+  // The last row: the no-pack path's 6 x 64 tile (n > 32, m >= 48) with every remainder of rows (m mod 6
+  // = 4, 2, 5, 3) and of the last strip's vectors (n mod 64 -> 3, 1, 2 vectors, a full 4).
   const std::vector<Shape3> shapes = {{13, 33, 1025}, {121, 40, 20},  {23, 4100, 5},   {97, 65, 513},
-                                      {12, 64, 512},  {193, 100, 257}, {169, 47, 70},  {2, 1537, 3}};
+                                      {12, 64, 512},  {193, 100, 257}, {169, 47, 70},  {2, 1537, 3},
+                                      {52, 100, 20},  {50, 70, 33},    {53, 88, 12},   {51, 64, 64}};
   for (GemmVariant v : {GemmVariant::packed, GemmVariant::simd, GemmVariant::best}) {
     INFO("variant " << variant_name(v));
     run_exact(v, shapes, 99u + uint32_t(v), false);
