@@ -242,9 +242,15 @@ void sgemm_batched(Trans ta, Trans tb, int64_t m, int64_t n, int64_t k, float al
   check_args("sgemm_batched", ta, tb, m, n, k, a, lda, b, ldb, c, ldc);
   check_batch("sgemm_batched", m, n, ldc, stride_c, batch);
   const GemmArgs<float> g0 = make_args(ta, tb, m, n, k, alpha, a, lda, b, ldb, beta, c, ldc);
+  // op(B)'s storage: k rows of B (or n rows of B^T), ldb apart.
+  const int64_t b_bytes = int64_t(sizeof(float)) * ((tb == Trans::no ? k : n) - 1) * ldb + int64_t(sizeof(float)) * (tb == Trans::no ? n : k);
   auto one = [&](int64_t i) {
     GemmArgs<float> g = g0;
     g.a = a + i * stride_a, g.b = b + i * stride_b, g.c = c + i * stride_c;
+    if (stride_b != 0 && i + 1 < batch && k > 0 && n > 0) {  // a hint for the no-pack path (gemm_internal.h)
+      g.prefetch_next = b + (i + 1) * stride_b;
+      g.prefetch_next_bytes = b_bytes;
+    }
     sgemm_run(g, variant);
   };
   if (batch_parallel(m, n, k, batch)) {

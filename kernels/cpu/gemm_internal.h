@@ -23,6 +23,10 @@ struct GemmArgs {
   // Optional [n] row vector added to every row of C once (the linear layer's bias, fused into the
   // first K block's epilogue instead of a separate pass over C): C = alpha A B + beta C + 1 bias^T.
   const T* bias = nullptr;
+  // Optional hint: memory the caller reads next (a batch's next B), fetched into L2 one line per k step
+  // by the no-pack path while this product computes; the packed path ignores it. Null: none.
+  const void* prefetch_next = nullptr;
+  int64_t prefetch_next_bytes = 0;
 };
 
 // A microkernel: C[0:m_valid, 0:n_valid] = alpha * A_panel * B_panel + beta * C (+ bias[j]), where

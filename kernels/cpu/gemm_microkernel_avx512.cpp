@@ -302,8 +302,10 @@ struct DirectB {
 // ROWS x (16*NV) tile at C(i0, j0), NV in 1..4; vectors 0 .. NV-2 are full, the last one has `last`
 // valid lanes. A_CONTIG_K: op(A) rows are contiguous in k (cs_a == 1); otherwise columns are
 // (rs_a == 1) or general strides.
+// next: up to k lines of g.prefetch_next this tile fetches into L2, one per k step (null: none).
 template <int ROWS, int NV, bool A_CONTIG_K>
-void direct_tile(const GemmArgs<float>& g, int64_t i0, int64_t j0, DirectB bsrc, __mmask16 last) {
+void direct_tile(const GemmArgs<float>& g, int64_t i0, int64_t j0, DirectB bsrc, __mmask16 last, const char* next,
+                 int64_t next_lines) {
   __m512 acc[ROWS][NV];
 #pragma GCC unroll 12
   for (int i = 0; i < ROWS; ++i) {
@@ -328,6 +330,7 @@ void direct_tile(const GemmArgs<float>& g, int64_t i0, int64_t j0, DirectB bsrc,
   const int64_t c_lines = std::min<int64_t>(k, ROWS * NV);
   for (int64_t p = 0; p < k; ++p) {
     if (p < c_lines) _m_prefetchw(c_tile + (p / NV) * g.ldc + 16 * (p % NV));
+    if (p < next_lines) _mm_prefetch(next + 64 * p, _MM_HINT_T1);
     const __m512 b0 = load(0, lo);
     const __m512 b1 = NV > 1 ? load(1, lo + 16) : b0;
     const __m512 b2 = NV > 2 ? load(2, hi) : b0;
@@ -349,25 +352,26 @@ void direct_tile(const GemmArgs<float>& g, int64_t i0, int64_t j0, DirectB bsrc,
 }
 
 template <int NV, bool A_CONTIG_K>
-void direct_rows(const GemmArgs<float>& g, int rows, int64_t i0, int64_t j0, DirectB bsrc, __mmask16 last) {
+void direct_rows(const GemmArgs<float>& g, int rows, int64_t i0, int64_t j0, DirectB bsrc, __mmask16 last, const char* next,
+                 int64_t next_lines) {
   if constexpr (NV <= 2) {  // up to 12 rows
     switch (rows) {
-      case 12: return direct_tile<12, NV, A_CONTIG_K>(g, i0, j0, bsrc, last);
-      case 11: return direct_tile<11, NV, A_CONTIG_K>(g, i0, j0, bsrc, last);
-      case 10: return direct_tile<10, NV, A_CONTIG_K>(g, i0, j0, bsrc, last);
-      case 9: return direct_tile<9, NV, A_CONTIG_K>(g, i0, j0, bsrc, last);
-      case 8: return direct_tile<8, NV, A_CONTIG_K>(g, i0, j0, bsrc, last);
-      case 7: return direct_tile<7, NV, A_CONTIG_K>(g, i0, j0, bsrc, last);
+      case 12: return direct_tile<12, NV, A_CONTIG_K>(g, i0, j0, bsrc, last, next, next_lines);
+      case 11: return direct_tile<11, NV, A_CONTIG_K>(g, i0, j0, bsrc, last, next, next_lines);
+      case 10: return direct_tile<10, NV, A_CONTIG_K>(g, i0, j0, bsrc, last, next, next_lines);
+      case 9: return direct_tile<9, NV, A_CONTIG_K>(g, i0, j0, bsrc, last, next, next_lines);
+      case 8: return direct_tile<8, NV, A_CONTIG_K>(g, i0, j0, bsrc, last, next, next_lines);
+      case 7: return direct_tile<7, NV, A_CONTIG_K>(g, i0, j0, bsrc, last, next, next_lines);
       default: break;
     }
   }
   switch (rows) {  // up to kWideRows rows
-    case 6: return direct_tile<6, NV, A_CONTIG_K>(g, i0, j0, bsrc, last);
-    case 5: return direct_tile<5, NV, A_CONTIG_K>(g, i0, j0, bsrc, last);
-    case 4: return direct_tile<4, NV, A_CONTIG_K>(g, i0, j0, bsrc, last);
-    case 3: return direct_tile<3, NV, A_CONTIG_K>(g, i0, j0, bsrc, last);
-    case 2: return direct_tile<2, NV, A_CONTIG_K>(g, i0, j0, bsrc, last);
-    default: return direct_tile<1, NV, A_CONTIG_K>(g, i0, j0, bsrc, last);
+    case 6: return direct_tile<6, NV, A_CONTIG_K>(g, i0, j0, bsrc, last, next, next_lines);
+    case 5: return direct_tile<5, NV, A_CONTIG_K>(g, i0, j0, bsrc, last, next, next_lines);
+    case 4: return direct_tile<4, NV, A_CONTIG_K>(g, i0, j0, bsrc, last, next, next_lines);
+    case 3: return direct_tile<3, NV, A_CONTIG_K>(g, i0, j0, bsrc, last, next, next_lines);
+    case 2: return direct_tile<2, NV, A_CONTIG_K>(g, i0, j0, bsrc, last, next, next_lines);
+    default: return direct_tile<1, NV, A_CONTIG_K>(g, i0, j0, bsrc, last, next, next_lines);
   }
 }
 
@@ -386,6 +390,10 @@ void direct_range(const GemmArgs<float>& g, int64_t m_begin, int64_t m_end, cons
   // 96 batched 64^3: 3-4 % slower with it), so it is left out there.
   const bool prefetch_a = A_CONTIG_K && !wide;
   const int64_t lines_per_row = (g.k + 15) / 16;
+  // The batch's next B, fetched into L2 while this product computes: the first row tile of every product
+  // otherwise waits for its B from L3 (96 batched 64^3: +4 %, bench/NOTES.md session 15).
+  const int64_t next_total = g.prefetch_next ? (g.prefetch_next_bytes + 63) / 64 : 0;
+  int64_t next_done = 0;
   for (int64_t i0 = m_begin; i0 < m_end; i0 += tile_rows) {
     const int rows = int(std::min<int64_t>(tile_rows, m_end - i0));
     if (prefetch_a && i0 + tile_rows < m_end) {
@@ -402,11 +410,15 @@ void direct_range(const GemmArgs<float>& g, int64_t m_begin, int64_t m_end, cons
       // Panels are 32 columns wide, one after another (k x 32 each), so panel j0 / 32 starts at j0 * k.
       const DirectB bsrc = b_panels ? DirectB{b_panels + j0 * g.k, b_panels + (j0 + kNR) * g.k, kNR}
                                     : DirectB{g.b + j0, g.b + j0 + kNR, g.rs_b};
+      // Each tile takes the next k lines of the prefetch hint, so it is spread over the first tiles.
+      const int64_t next_lines = std::min(g.k, next_total - next_done);
+      const char* next = next_lines > 0 ? static_cast<const char*>(g.prefetch_next) + 64 * next_done : nullptr;
+      next_done += std::max<int64_t>(0, next_lines);
       switch ((nv + 15) / 16) {
-        case 4: direct_rows<4, A_CONTIG_K>(g, rows, i0, j0, bsrc, last); break;
-        case 3: direct_rows<3, A_CONTIG_K>(g, rows, i0, j0, bsrc, last); break;
-        case 2: direct_rows<2, A_CONTIG_K>(g, rows, i0, j0, bsrc, last); break;
-        default: direct_rows<1, A_CONTIG_K>(g, rows, i0, j0, bsrc, last); break;
+        case 4: direct_rows<4, A_CONTIG_K>(g, rows, i0, j0, bsrc, last, next, next_lines); break;
+        case 3: direct_rows<3, A_CONTIG_K>(g, rows, i0, j0, bsrc, last, next, next_lines); break;
+        case 2: direct_rows<2, A_CONTIG_K>(g, rows, i0, j0, bsrc, last, next, next_lines); break;
+        default: direct_rows<1, A_CONTIG_K>(g, rows, i0, j0, bsrc, last, next, next_lines); break;
       }
     }
   }
