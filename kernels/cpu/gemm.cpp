@@ -243,7 +243,8 @@ void sgemm_batched(Trans ta, Trans tb, int64_t m, int64_t n, int64_t k, float al
   check_batch("sgemm_batched", m, n, ldc, stride_c, batch);
   const GemmArgs<float> g0 = make_args(ta, tb, m, n, k, alpha, a, lda, b, ldb, beta, c, ldc);
   // op(B)'s storage: k rows of B (or n rows of B^T), ldb apart.
-  const int64_t b_bytes = int64_t(sizeof(float)) * ((tb == Trans::no ? k : n) - 1) * ldb + int64_t(sizeof(float)) * (tb == Trans::no ? n : k);
+  const int64_t b_rows = tb == Trans::no ? k : n, b_cols = tb == Trans::no ? n : k;
+  const int64_t b_bytes = int64_t(sizeof(float)) * ((b_rows - 1) * ldb + b_cols);
   auto one = [&](int64_t i) {
     GemmArgs<float> g = g0;
     g.a = a + i * stride_a, g.b = b + i * stride_b, g.c = c + i * stride_c;

@@ -281,10 +281,10 @@ void sgemm_pack_b_avx512(const GemmArgs<float>& g, int64_t j0, int64_t nv, int64
 // in L1/L2 while the row tiles pass over it). Each element of C is one FMA chain over p = 0 .. k-1, so
 // the tile shape (and the thread split) never changes a result.
 //
-// Two tile shapes, both 24 accumulators: 6 x 64 for n > 32 and m >= 48, else 12 x 32. Per k step the 6 x 64 tile
-// loads 4 B vectors + 6 broadcasts (10 loads per 24 FMAs, against 14 for 12 x 32) and reads each B row
-// whole (256 contiguous bytes at n = 64), which the prefetchers stream better than the 12 x 32 tile's
-// two half rows. 96 batched 64^3 products (bench/NOTES.md, session 15): 116 -> 136 GFLOP/s.
+// Two tile shapes, both 24 accumulators: 6 x 64 for n > 32 and m >= 48, else 12 x 32. Per k step the
+// 6 x 64 tile loads 4 B vectors + 6 broadcasts (10 loads per 24 FMAs, against 14 for 12 x 32) and reads
+// each B row whole (256 contiguous bytes at n = 64), which the prefetchers stream better than the
+// 12 x 32 tile's two half rows. 96 batched 64^3 products (bench/NOTES.md, session 15): 116 -> 136 GFLOP/s.
 namespace {
 
 constexpr int kWideRows = 6;   // rows of the 6 x 64 tile
@@ -352,8 +352,8 @@ void direct_tile(const GemmArgs<float>& g, int64_t i0, int64_t j0, DirectB bsrc,
 }
 
 template <int NV, bool A_CONTIG_K>
-void direct_rows(const GemmArgs<float>& g, int rows, int64_t i0, int64_t j0, DirectB bsrc, __mmask16 last, const char* next,
-                 int64_t next_lines) {
+void direct_rows(const GemmArgs<float>& g, int rows, int64_t i0, int64_t j0, DirectB bsrc, __mmask16 last,
+                 const char* next, int64_t next_lines) {
   if constexpr (NV <= 2) {  // up to 12 rows
     switch (rows) {
       case 12: return direct_tile<12, NV, A_CONTIG_K>(g, i0, j0, bsrc, last, next, next_lines);
