@@ -411,9 +411,9 @@ void direct_range(const GemmArgs<float>& g, int64_t m_begin, int64_t m_end, cons
       const DirectB bsrc = b_panels ? DirectB{b_panels + j0 * g.k, b_panels + (j0 + kNR) * g.k, kNR}
                                     : DirectB{g.b + j0, g.b + j0 + kNR, g.rs_b};
       // Each tile takes the next k lines of the prefetch hint, so it is spread over the first tiles.
-      const int64_t next_lines = std::min(g.k, next_total - next_done);
+      const int64_t next_lines = std::clamp<int64_t>(next_total - next_done, 0, g.k);
       const char* next = next_lines > 0 ? static_cast<const char*>(g.prefetch_next) + 64 * next_done : nullptr;
-      next_done += std::max<int64_t>(0, next_lines);
+      next_done += next_lines;
       switch ((nv + 15) / 16) {
         case 4: direct_rows<4, A_CONTIG_K>(g, rows, i0, j0, bsrc, last, next, next_lines); break;
         case 3: direct_rows<3, A_CONTIG_K>(g, rows, i0, j0, bsrc, last, next, next_lines); break;
