@@ -7,18 +7,21 @@
 // iy = oy*sh - ph + ki, so each segment is one masked unaligned load; the mask drops the lanes whose
 // input column falls into the left/right padding, a segment whose iy is in the top/bottom padding is
 // skipped. Segments and masks depend only on the pixels and kj, so they are built once per panel.
+// GCC 12 false positive: the unpack/shuffle intrinsics pass _mm512_undefined_ps() (which initialises
+// itself with itself) as the unused merge source, and once inlined into transpose16 GCC reports it.
+#pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
 #include <immintrin.h>
 
 #include <algorithm>
 #include <cstdint>
 
 #include "kernels/cpu/conv_internal.h"
-
-// GCC 12 false positive: the unpack/shuffle intrinsics pass _mm512_undefined_ps() (which initialises
-// itself with itself) as the unused merge source, and once inlined into transpose16 GCC reports it.
-#pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
+#include "kernels/cpu/simd_avx512.h"
 
 namespace vigt::cpu::conv_detail {
+
+using avx512::transpose16;
+
 namespace {
 
 constexpr int kNR = 32;  // B micropanel width of the 12 x 32 kernel
@@ -133,36 +136,6 @@ inline __m512 load_tap(const float* plane, const TapTable& t, int64_t tap, const
   const float* p = plane + t.off[tap];
   if (p >= base && p + 16 <= last) return _mm512_maskz_mov_ps(m, plain_load(p));
   return _mm512_maskz_loadu_ps(m, p);
-}
-
-// r[j] becomes column j of the 16 x 16 block whose row i was r[i] (the same 3-stage shuffle network as
-// the GEMM's packing in gemm_microkernel_avx512.cpp, which keeps its copy file-local).
-inline void transpose16(__m512 (&r)[16]) {
-  __m512 t[16];
-#pragma GCC unroll 8
-  for (int i = 0; i < 8; ++i) {
-    t[2 * i] = _mm512_unpacklo_ps(r[2 * i], r[2 * i + 1]);
-    t[2 * i + 1] = _mm512_unpackhi_ps(r[2 * i], r[2 * i + 1]);
-  }
-  __m512 u[16];
-#pragma GCC unroll 4
-  for (int g = 0; g < 4; ++g) {
-    u[4 * g + 0] = _mm512_shuffle_ps(t[4 * g], t[4 * g + 2], 0x44);
-    u[4 * g + 1] = _mm512_shuffle_ps(t[4 * g], t[4 * g + 2], 0xEE);
-    u[4 * g + 2] = _mm512_shuffle_ps(t[4 * g + 1], t[4 * g + 3], 0x44);
-    u[4 * g + 3] = _mm512_shuffle_ps(t[4 * g + 1], t[4 * g + 3], 0xEE);
-  }
-#pragma GCC unroll 4
-  for (int c = 0; c < 4; ++c) {
-    const __m512 v0 = _mm512_shuffle_f32x4(u[c], u[4 + c], 0x44);
-    const __m512 v1 = _mm512_shuffle_f32x4(u[c], u[4 + c], 0xEE);
-    const __m512 v2 = _mm512_shuffle_f32x4(u[8 + c], u[12 + c], 0x44);
-    const __m512 v3 = _mm512_shuffle_f32x4(u[8 + c], u[12 + c], 0xEE);
-    r[c] = _mm512_shuffle_f32x4(v0, v2, 0x88);
-    r[4 + c] = _mm512_shuffle_f32x4(v0, v2, 0xDD);
-    r[8 + c] = _mm512_shuffle_f32x4(v1, v3, 0x88);
-    r[12 + c] = _mm512_shuffle_f32x4(v1, v3, 0xDD);
-  }
 }
 
 // Row index r -> (c, ki, kj), advanced one row at a time.

@@ -20,37 +20,13 @@
 #include <algorithm>
 
 #include "kernels/cpu/elementwise_internal.h"
+#include "kernels/cpu/simd_avx512.h"
 
 namespace vigt::cpu::elementwise_detail {
 namespace {
 
-inline __mmask16 lane_mask(int64_t valid) {  // the first `valid` of 16 lanes
-  if (valid >= 16) return __mmask16(0xFFFF);
-  if (valid <= 0) return __mmask16(0);
-  return __mmask16((1u << valid) - 1u);
-}
-
-// exp(hi + lo) for |lo| << |hi|: n = round((hi + lo) / ln2), r = (hi - n ln2_hi) + lo - n ln2_lo
-// (ln2_hi has 12 significant bits, so n ln2_hi is exact for |n| < 2^12 and hi - n ln2_hi is exact),
-// exp(r) by its degree-7 Taylor polynomial (|r| <= ln2/2: truncation r^8/8! < 5e-9 relative), times 2^n
-// by scalef. Arguments below -104 (and NaN) give 0 via the clamp; no caller here has a positive one.
-inline __m512 exp_split(__m512 hi, __m512 lo) {
-  hi = _mm512_max_ps(hi, _mm512_set1_ps(-104.0f));
-  const __m512 n = _mm512_roundscale_ps(_mm512_mul_ps(_mm512_add_ps(hi, lo), _mm512_set1_ps(1.44269504088896341f)),
-                                        _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC);
-  __m512 r = _mm512_fnmadd_ps(n, _mm512_set1_ps(0.693145751953125f), hi);
-  r = _mm512_add_ps(r, lo);
-  r = _mm512_fnmadd_ps(n, _mm512_set1_ps(1.428606765330187045e-06f), r);
-  __m512 y = _mm512_set1_ps(1.0f / 5040.0f);
-  y = _mm512_fmadd_ps(y, r, _mm512_set1_ps(1.0f / 720.0f));
-  y = _mm512_fmadd_ps(y, r, _mm512_set1_ps(1.0f / 120.0f));
-  y = _mm512_fmadd_ps(y, r, _mm512_set1_ps(1.0f / 24.0f));
-  y = _mm512_fmadd_ps(y, r, _mm512_set1_ps(1.0f / 6.0f));
-  y = _mm512_fmadd_ps(y, r, _mm512_set1_ps(0.5f));
-  y = _mm512_fmadd_ps(y, r, _mm512_set1_ps(1.0f));
-  y = _mm512_fmadd_ps(y, r, _mm512_set1_ps(1.0f));
-  return _mm512_scalef_ps(y, n);
-}
+using avx512::exp_split;
+using avx512::lane_mask;
 
 // erfcc's exponent polynomial P(t) (Numerical Recipes 2nd ed., 6.2), Horner in t.
 inline __m512 erfc_poly(__m512 t) {

@@ -18,18 +18,17 @@
 #include <limits>
 
 #include "kernels/cpu/flash_attention_internal.h"
+#include "kernels/cpu/simd_avx512.h"
 
 namespace vigt::cpu::flash_detail {
 namespace {
 
+using avx512::exp_ps;
+using avx512::lane_mask;
+using avx512::transpose16;
+
 constexpr int kMR = 12;
 constexpr int kNR = 32;
-
-inline __mmask16 lane_mask(int64_t valid) {  // the first `valid` of 16 lanes
-  if (valid >= 16) return __mmask16(0xFFFF);
-  if (valid <= 0) return __mmask16(0);
-  return __mmask16((1u << valid) - 1u);
-}
 
 // ROWS x (16*NV) tile: C = (acc ? C : 0) + A B over k, masks m0/m1 for the two column vectors.
 // One explicit statement per accumulator and everything in locals: otherwise GCC keeps acc in memory.
@@ -115,27 +114,6 @@ void gemm_avx512(int64_t m, int64_t n, int64_t k, const float* a, int64_t rs_a, 
     gemm_range<false>(m, n, k, a, rs_a, cs_a, b, ldb, c, ldc, accumulate);
 }
 
-// exp(x) for 16 floats: x = n ln2 + r with n = round(x / ln2) and |r| <= ln2/2 (Cody-Waite, ln2 split in a
-// high part exact in 11 bits and a low part), exp(r) by its degree-7 Taylor polynomial (truncation
-// r^8/8! < 5e-9 relative), times 2^n by scalef. x below -104 (and -inf) gives 0 (2^-150 underflows), x
-// above 88.7 overflows to inf as expf does.
-inline __m512 exp_ps(__m512 x) {
-  x = _mm512_max_ps(x, _mm512_set1_ps(-104.0f));
-  const __m512 n = _mm512_roundscale_ps(_mm512_mul_ps(x, _mm512_set1_ps(1.44269504088896341f)),
-                                        _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC);
-  __m512 r = _mm512_fnmadd_ps(n, _mm512_set1_ps(0.693145751953125f), x);
-  r = _mm512_fnmadd_ps(n, _mm512_set1_ps(1.428606765330187045e-06f), r);
-  __m512 y = _mm512_set1_ps(1.0f / 5040.0f);
-  y = _mm512_fmadd_ps(y, r, _mm512_set1_ps(1.0f / 720.0f));
-  y = _mm512_fmadd_ps(y, r, _mm512_set1_ps(1.0f / 120.0f));
-  y = _mm512_fmadd_ps(y, r, _mm512_set1_ps(1.0f / 24.0f));
-  y = _mm512_fmadd_ps(y, r, _mm512_set1_ps(1.0f / 6.0f));
-  y = _mm512_fmadd_ps(y, r, _mm512_set1_ps(0.5f));
-  y = _mm512_fmadd_ps(y, r, _mm512_set1_ps(1.0f));
-  y = _mm512_fmadd_ps(y, r, _mm512_set1_ps(1.0f));
-  return _mm512_scalef_ps(y, n);
-}
-
 constexpr int64_t kMaxVecs = 64;  // score tiles are at most 1024 columns wide
 
 // Valid-lane masks of the tile's column vectors: in range and not padding.
@@ -208,41 +186,6 @@ void softmax_grad_avx512(int64_t rows, int64_t cols, float* s, int64_t lds, floa
       _mm512_storeu_ps(dr + 16 * v, ds);
     }
   }
-}
-
-// 16 x 16 transpose in registers, in four stages (block sizes 8, 4, 2, 1): each stage swaps the
-// off-diagonal b x b sub-blocks of every 2b x 2b block, rows i and i + b (bit b of i clear) exchanging
-// halves through one permutex2var each. 64 permutes per 256 floats, against one scattered store per
-// float for the scalar loop (which cost 10 % of the backward).
-// Lane c of stage B's two permutes: row i keeps its columns with bit B clear and takes row i+B's
-// lower ones (lo); row i+B takes row i's upper ones and keeps its own upper ones (hi).
-constexpr int stage_lane(int c, int b, bool hi) { return hi ? ((c & b) ? 16 + c : c + b) : ((c & b) ? 16 + (c - b) : c); }
-
-template <int B, bool HI>
-inline __m512i stage_index() {  // a constant vector (folded by the compiler)
-  return _mm512_setr_epi32(stage_lane(0, B, HI), stage_lane(1, B, HI), stage_lane(2, B, HI), stage_lane(3, B, HI),
-                           stage_lane(4, B, HI), stage_lane(5, B, HI), stage_lane(6, B, HI), stage_lane(7, B, HI),
-                           stage_lane(8, B, HI), stage_lane(9, B, HI), stage_lane(10, B, HI), stage_lane(11, B, HI),
-                           stage_lane(12, B, HI), stage_lane(13, B, HI), stage_lane(14, B, HI), stage_lane(15, B, HI));
-}
-
-template <int B>
-inline void transpose_stage(__m512 (&r)[16]) {  // compile-time B: every r[] index is constant, r stays in registers
-  const __m512i lo = stage_index<B, false>(), hi = stage_index<B, true>();
-#pragma GCC unroll 16
-  for (int i = 0; i < 16; ++i) {
-    if (i & B) continue;
-    const __m512 a = r[i], c = r[i + B];
-    r[i] = _mm512_permutex2var_ps(a, lo, c);
-    r[i + B] = _mm512_permutex2var_ps(a, hi, c);
-  }
-}
-
-inline void transpose16(__m512 (&r)[16]) {
-  transpose_stage<8>(r);
-  transpose_stage<4>(r);
-  transpose_stage<2>(r);
-  transpose_stage<1>(r);
 }
 
 void pack_transposed_avx512(const float* x, int64_t rs, int64_t lk, int64_t w, float* dst, int64_t block) {

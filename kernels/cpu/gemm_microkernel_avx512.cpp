@@ -15,18 +15,17 @@
 #include <algorithm>
 
 #include "kernels/cpu/gemm_internal.h"
+#include "kernels/cpu/simd_avx512.h"
 
 namespace vigt::cpu::gemm_detail {
+
+using avx512::lane_mask;
+using avx512::transpose16;
+
 namespace {
 
 constexpr int kMR = 12;
 constexpr int kNR = 32;
-
-inline __mmask16 lane_mask(int valid) {  // the first `valid` of 16 lanes (valid may be <= 0 or >= 16)
-  if (valid >= 16) return __mmask16(0xFFFF);
-  if (valid <= 0) return __mmask16(0);
-  return __mmask16((1u << valid) - 1u);
-}
 
 // C rows [0, rows) = alpha * acc + beta * C, masked to the valid columns. Full-width vectors use plain
 // loads and stores (masked stores are slower on Zen); the arithmetic is the same for full and edge tiles,
@@ -187,37 +186,6 @@ void dgemm_ukernel_avx512(int64_t k, const double* a, const double* b, double al
 // vectors and transpose them in registers (3 shuffle stages, 64 shuffles per 256 floats) instead of
 // gathering one float at a time; the contiguous cases are masked vector copies.
 namespace {
-
-// r[j] becomes column j of the 16 x 16 block whose row i was r[i].
-inline void transpose16(__m512 (&r)[16]) {
-  __m512 t[16];
-#pragma GCC unroll 8
-  for (int i = 0; i < 8; ++i) {
-    t[2 * i] = _mm512_unpacklo_ps(r[2 * i], r[2 * i + 1]);
-    t[2 * i + 1] = _mm512_unpackhi_ps(r[2 * i], r[2 * i + 1]);
-  }
-  // u[4g + c], 128-bit lane L = rows 4g..4g+3 of column 4L + c.
-  __m512 u[16];
-#pragma GCC unroll 4
-  for (int g = 0; g < 4; ++g) {
-    u[4 * g + 0] = _mm512_shuffle_ps(t[4 * g], t[4 * g + 2], 0x44);
-    u[4 * g + 1] = _mm512_shuffle_ps(t[4 * g], t[4 * g + 2], 0xEE);
-    u[4 * g + 2] = _mm512_shuffle_ps(t[4 * g + 1], t[4 * g + 3], 0x44);
-    u[4 * g + 3] = _mm512_shuffle_ps(t[4 * g + 1], t[4 * g + 3], 0xEE);
-  }
-  // 4 x 4 transpose of 128-bit lanes for each c.
-#pragma GCC unroll 4
-  for (int c = 0; c < 4; ++c) {
-    const __m512 v0 = _mm512_shuffle_f32x4(u[c], u[4 + c], 0x44);
-    const __m512 v1 = _mm512_shuffle_f32x4(u[c], u[4 + c], 0xEE);
-    const __m512 v2 = _mm512_shuffle_f32x4(u[8 + c], u[12 + c], 0x44);
-    const __m512 v3 = _mm512_shuffle_f32x4(u[8 + c], u[12 + c], 0xEE);
-    r[c] = _mm512_shuffle_f32x4(v0, v2, 0x88);
-    r[4 + c] = _mm512_shuffle_f32x4(v0, v2, 0xDD);
-    r[8 + c] = _mm512_shuffle_f32x4(v1, v3, 0x88);
-    r[12 + c] = _mm512_shuffle_f32x4(v1, v3, 0xDD);
-  }
-}
 
 // dst[p*stride + i] = src[i*ld + p] for i < rows (<= 16), p < kc, with lanes rows..15 zero. Every store
 // is a full 16-lane vector (masked stores are slow on Zen): with stride 12 (an A micropanel) each store

@@ -16,15 +16,12 @@
 #include <cmath>
 
 #include "kernels/cpu/layer_norm_internal.h"
+#include "kernels/cpu/simd_avx512.h"
 
 namespace vigt::cpu::layer_norm_detail {
 namespace {
 
-inline __mmask16 lane_mask(int64_t valid) {
-  if (valid >= 16) return __mmask16(0xFFFF);
-  if (valid <= 0) return __mmask16(0);
-  return __mmask16((1u << valid) - 1u);
-}
+using avx512::lane_mask;
 
 inline __m512d lo_pd(__m512 v) { return _mm512_cvtps_pd(_mm512_castps512_ps256(v)); }
 inline __m512d hi_pd(__m512 v) { return _mm512_cvtps_pd(_mm256_castpd_ps(_mm512_extractf64x4_pd(_mm512_castps_pd(v), 1))); }
