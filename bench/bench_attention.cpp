@@ -26,8 +26,6 @@ namespace {
 using namespace vigt;
 
 using vigt::bench::bench_peak;
-using vigt::bench::calibrate_peak;
-using vigt::bench::measured_peak;
 using vigt::bench::set_counters;
 
 // --- attention cases ---
@@ -81,14 +79,4 @@ void register_all() {
 
 }  // namespace
 
-int main(int argc, char** argv) {
-  benchmark::Initialize(&argc, argv);
-  if (benchmark::ReportUnrecognizedArguments(argc, argv)) return 1;
-  for (int t : {1, 2}) calibrate_peak(t);
-  for (const auto& [t, gflops] : measured_peak())
-    std::fprintf(stderr, "bench_attention: FMA peak calibration %d thread(s): %.1f GFLOP/s\n", t, gflops);
-  register_all();
-  benchmark::RunSpecifiedBenchmarks();
-  benchmark::Shutdown();
-  return 0;
-}
+int main(int argc, char** argv) { return vigt::bench::run_benchmarks(argc, argv, "bench_attention", register_all); }

@@ -39,8 +39,6 @@ namespace {
 using vigt::DType;
 using vigt::Tensor;
 using vigt::bench::bench_peak;
-using vigt::bench::calibrate_peak;
-using vigt::bench::measured_peak;
 using vigt::bench::set_counters;
 using vigt::cpu::Conv2dGeometry;
 using vigt::cpu::Trans;
@@ -85,7 +83,8 @@ struct ConvCase {
     }
   }
   std::string name(const char* impl, Pass pass, int threads) const {
-    std::string kern = std::to_string(k) + "x" + std::to_string(k) + (s > 1 ? "s" + std::to_string(s) : "");
+    std::string kern = std::to_string(k) + "x" + std::to_string(k);
+    if (s > 1) kern += std::string("s") + std::to_string(s);
     std::string op = std::string(impl) + (std::string(impl) == "vigt/sgemm_equiv" ? "" : transposed ? "/conv_transpose2d" : "/conv2d");
     return op + "/" + kern + "/" + std::to_string(c) + "->" + std::to_string(o) + "/" + std::to_string(h) + "x" + std::to_string(w) + "/" +
            pass_name(pass) + "/threads:" + std::to_string(threads);
@@ -282,16 +281,9 @@ void register_all() {
 }  // namespace
 
 int main(int argc, char** argv) {
-  benchmark::Initialize(&argc, argv);
-  if (benchmark::ReportUnrecognizedArguments(argc, argv)) return 1;
+  return vigt::bench::run_benchmarks(argc, argv, "bench_conv", register_all, {
 #if !VIGT_HAVE_DNNL
-  std::fprintf(stderr, "bench_conv: oneDNN was not found at configure time (libdnnl-dev); onednn/* skipped\n");
+    "oneDNN was not found at configure time (libdnnl-dev); onednn/* skipped",
 #endif
-  for (int t : {1, 2}) calibrate_peak(t);
-  for (const auto& [t, gflops] : measured_peak())
-    std::fprintf(stderr, "bench_conv: FMA peak calibration %d thread(s): %.1f GFLOP/s\n", t, gflops);
-  register_all();
-  benchmark::RunSpecifiedBenchmarks();
-  benchmark::Shutdown();
-  return 0;
+  });
 }

@@ -23,8 +23,6 @@ namespace {
 using namespace vigt;
 
 using vigt::bench::bench_peak;
-using vigt::bench::calibrate_peak;
-using vigt::bench::measured_peak;
 using vigt::bench::set_counters;
 
 Tensor composed_stack(const Tensor& x0, const Tensor& adds, const Tensor& w1, const Tensor& b1, const Tensor& w2, const Tensor& b2,
@@ -79,14 +77,4 @@ void register_all() {
 
 }  // namespace
 
-int main(int argc, char** argv) {
-  benchmark::Initialize(&argc, argv);
-  if (benchmark::ReportUnrecognizedArguments(argc, argv)) return 1;
-  for (int t : {1, 2}) calibrate_peak(t);
-  for (const auto& [t, gflops] : measured_peak())
-    std::fprintf(stderr, "bench_decoder: FMA peak calibration %d thread(s): %.1f GFLOP/s\n", t, gflops);
-  register_all();
-  benchmark::RunSpecifiedBenchmarks();
-  benchmark::Shutdown();
-  return 0;
-}
+int main(int argc, char** argv) { return vigt::bench::run_benchmarks(argc, argv, "bench_decoder", register_all); }

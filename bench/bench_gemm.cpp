@@ -67,8 +67,6 @@ struct Buffers {
 };
 
 using vigt::bench::bench_peak;
-using vigt::bench::calibrate_peak;
-using vigt::bench::measured_peak;
 using vigt::bench::set_counters;
 
 // --- implementations ------------------------------------------------------------------------------
@@ -313,19 +311,12 @@ void register_all() {
 }  // namespace
 
 int main(int argc, char** argv) {
-  benchmark::Initialize(&argc, argv);
-  if (benchmark::ReportUnrecognizedArguments(argc, argv)) return 1;
+  return vigt::bench::run_benchmarks(argc, argv, "bench_gemm", register_all, {
 #if !VIGT_HAVE_DNNL
-  std::fprintf(stderr, "bench_gemm: oneDNN was not found at configure time (libdnnl-dev); onednn/* skipped\n");
+    "oneDNN was not found at configure time (libdnnl-dev); onednn/* skipped",
 #endif
 #if !VIGT_HAVE_OPENBLAS
-  std::fprintf(stderr, "bench_gemm: OpenBLAS was not found at configure time (libopenblas-dev); openblas/* skipped\n");
+    "OpenBLAS was not found at configure time (libopenblas-dev); openblas/* skipped",
 #endif
-  for (int t : {1, 2}) calibrate_peak(t);
-  for (const auto& [t, gflops] : measured_peak())
-    std::fprintf(stderr, "bench_gemm: FMA peak calibration %d thread(s): %.1f GFLOP/s\n", t, gflops);
-  register_all();
-  benchmark::RunSpecifiedBenchmarks();
-  benchmark::Shutdown();
-  return 0;
+  });
 }

@@ -7,6 +7,8 @@
 
 #include <algorithm>
 #include <cstdint>
+#include <cstdio>
+#include <initializer_list>
 #include <map>
 
 namespace vigt::bench {
@@ -39,7 +41,13 @@ __attribute__((target("avx512f,fma"))) inline float fma_chains(int64_t iters) {
   }
   __m512 s = acc[0];
   for (int i = 1; i < 16; ++i) s = _mm512_add_ps(s, acc[i]);
-  return _mm512_reduce_add_ps(s);
+  // Summed through memory: GCC 12's _mm512_reduce_add_ps starts from an undefined vector and warns
+  // (-Wuninitialized) in every binary that includes this header.
+  alignas(64) float lanes[16];
+  _mm512_store_ps(lanes, s);
+  float total = 0;
+  for (float x : lanes) total += x;
+  return total;
 }
 
 inline void bench_peak(benchmark::State& state, int threads) {
@@ -76,6 +84,22 @@ inline void calibrate_peak(int threads) {
   }
   benchmark::DoNotOptimize(sink);
   measured_peak()[threads] = best;
+}
+
+// The main() of the CPU benchmark binaries: flags, a note per baseline that was not found at configure
+// time (its cases are skipped, never faked), the peak calibration on 1 and 2 threads, then the cases.
+inline int run_benchmarks(int argc, char** argv, const char* binary, void (*register_cases)(),
+                          std::initializer_list<const char*> skipped = {}) {
+  benchmark::Initialize(&argc, argv);
+  if (benchmark::ReportUnrecognizedArguments(argc, argv)) return 1;
+  for (const char* note : skipped) std::fprintf(stderr, "%s: %s\n", binary, note);
+  for (int t : {1, 2}) calibrate_peak(t);
+  for (const auto& [t, gflops] : measured_peak())
+    std::fprintf(stderr, "%s: FMA peak calibration %d thread(s): %.1f GFLOP/s\n", binary, t, gflops);
+  register_cases();
+  benchmark::RunSpecifiedBenchmarks();
+  benchmark::Shutdown();
+  return 0;
 }
 
 }  // namespace vigt::bench
