@@ -16,27 +16,29 @@ namespace vigt::profile {
 bool host_only();
 
 namespace {
-struct Entry {
-  double seconds = 0, flops = 0;
-  int64_t calls = 0;
-};
 struct Table {
   std::mutex mutex;
-  std::map<std::string, Entry> entries;
+  std::map<std::string, ProfileRow> entries;
+  std::vector<ProfileRow> sorted() {
+    std::lock_guard<std::mutex> lock(mutex);
+    std::vector<ProfileRow> out;
+    for (const auto& [name, row] : entries) out.push_back(row);
+    std::sort(out.begin(), out.end(), [](const ProfileRow& a, const ProfileRow& b) { return a.seconds > b.seconds; });
+    return out;
+  }
   ~Table() {
-    if (entries.empty()) return;
-    std::vector<std::pair<std::string, Entry>> rows(entries.begin(), entries.end());
-    std::sort(rows.begin(), rows.end(), [](const auto& a, const auto& b) { return a.second.seconds > b.second.seconds; });
+    const std::vector<ProfileRow> rows = sorted();
+    if (rows.empty()) return;
     double total = 0;
-    for (const auto& r : rows) total += r.second.seconds;
+    for (const ProfileRow& r : rows) total += r.seconds;
     if (host_only()) std::fprintf(stderr, "\nVIGT_PROFILE=host: host time per op, the device not waited for");
-    std::fprintf(stderr, "\nVIGT_PROFILE: %-32s %10s %8s %7s %10s\n", "op", "seconds", "calls", "share", "GFLOP/s");
-    for (const auto& [name, e] : rows) {
-      std::fprintf(stderr, "VIGT_PROFILE: %-32s %10.4f %8lld %6.1f%% ", name.c_str(), e.seconds, (long long)e.calls, 100 * e.seconds / total);
-      if (e.flops > 0) std::fprintf(stderr, "%10.2f\n", e.flops / e.seconds / 1e9);
+    std::fprintf(stderr, "\nVIGT_PROFILE: %-40s %10s %8s %7s %10s\n", "op", "seconds", "calls", "share", "GFLOP/s");
+    for (const ProfileRow& r : rows) {
+      std::fprintf(stderr, "VIGT_PROFILE: %-40s %10.4f %8lld %6.1f%% ", r.name.c_str(), r.seconds, (long long)r.calls, 100 * r.seconds / total);
+      if (r.flops > 0) std::fprintf(stderr, "%10.2f\n", r.flops / r.seconds / 1e9);
       else std::fprintf(stderr, "%10s\n", "-");
     }
-    std::fprintf(stderr, "VIGT_PROFILE: %-32s %10.4f (nested scopes count twice)\n", "total", total);
+    std::fprintf(stderr, "VIGT_PROFILE: %-40s %10.4f (nested scopes count twice)\n", "total", total);
   }
 };
 Table& table() {
@@ -53,6 +55,22 @@ bool enabled() {
   return on;
 }
 
+bool by_shape() {
+  static const bool on = [] {
+    const char* v = std::getenv("VIGT_PROFILE");
+    return v && std::string(v) == "shapes";
+  }();
+  return on;
+}
+
+std::string product_shape(int64_t m, int64_t n, int64_t k) {
+  char text[80];
+  std::snprintf(text, sizeof text, "[%lld x %lld x %lld]", (long long)m, (long long)n, (long long)k);
+  return text;
+}
+
+std::vector<ProfileRow> rows() { return table().sorted(); }
+
 bool host_only() {
   static const bool on = [] {
     const char* v = std::getenv("VIGT_PROFILE");
@@ -66,10 +84,12 @@ double clock_now() {
   return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count();
 }
 
-void record(const char* name, double seconds, double flops) {
+void record(const char* name, const std::string& detail, double seconds, double flops) {
   Table& t = table();
   std::lock_guard<std::mutex> lock(t.mutex);
-  Entry& e = t.entries[name];
+  const std::string key = detail.empty() ? std::string(name) : std::string(name) + " " + detail;
+  ProfileRow& e = t.entries[key];
+  if (e.calls == 0) e.name = key;
   e.seconds += seconds;
   e.flops += flops;
   e.calls++;

@@ -2,6 +2,7 @@
 #include "autograd/profile.h"
 #include "autograd/ops/conv.h"
 
+#include <optional>
 #include <string>
 
 #include "autograd/autocast.h"
@@ -43,6 +44,15 @@ void check_args(const char* op, const Tensor& x, const Tensor& w, const Tensor& 
     throw std::invalid_argument(std::string(op) + ": bias must be [" + std::to_string(out_ch) + "], got " + shape_str(bias.shape()));
 }
 
+// For VIGT_PROFILE=shapes: "[N x C x H x W] -> O, 3x3 s2" (w is [O, C, kh, kw], or [C, O, kh, kw] transposed).
+std::string conv_shape(const Tensor& x, const Tensor& w, const cpu::Conv2dGeometry& g, bool transposed) {
+  std::string text = std::string("[") + std::to_string(x.size(0)) + " x " + std::to_string(x.size(1)) + " x " + std::to_string(x.size(2)) + " x " +
+                     std::to_string(x.size(3)) + "] -> " + std::to_string(w.size(transposed ? 1 : 0)) + ", " + std::to_string(g.kh) + "x" +
+                     std::to_string(g.kw);
+  if (g.sh > 1 || g.sw > 1) text += std::string(" s") + std::to_string(g.sh);
+  return text;
+}
+
 // Saves x and the weight the forward's products read (its BF16 copy under autocast); the gradients
 // take x's dtype, which is the parameters' own.
 struct ConvBackward final : Node {
@@ -61,6 +71,12 @@ struct ConvBackward final : Node {
     Tensor gx, gw, gb;
     if (!grads[0].defined()) return {gx, gw, gb};
     const Device dev = xv.device();
+    // The engine's own row for this node has no shapes; under VIGT_PROFILE=shapes a nested one does.
+    std::optional<profile::ProfileScope> by_shape;
+    if (profile::by_shape()) {
+      by_shape.emplace(transposed ? "conv_transpose2d_backward/by_shape" : "conv2d_backward/by_shape");
+      by_shape->detail(conv_shape(xv, wv, g, transposed));
+    }
     if (x_needs) gx = empty(xv.shape(), xv.dtype(), dev);
     if (w_needs) gw = empty(wv.shape(), xv.dtype(), dev);
     if (b_needs) gb = empty({wv.size(transposed ? 1 : 0)}, xv.dtype(), dev);
@@ -84,6 +100,7 @@ Tensor conv2d(const Tensor& x, const Tensor& w, const Tensor& bias, std::array<i
   profile::ProfileScope scope("conv2d", conv_flops(x, w, stride, padding));
   check_args("conv2d", x, w, bias, 1);
   const cpu::Conv2dGeometry g = geometry(w, stride, padding);
+  if (profile::by_shape()) scope.detail(conv_shape(x, w, g, false));
   int64_t ho, wo;
   cpu::conv2d_output_size(g, x.size(2), x.size(3), ho, wo, "conv2d");
   Tensor out = empty({x.size(0), w.size(0), ho, wo}, x.dtype(), x.device());
@@ -99,6 +116,7 @@ Tensor conv_transpose2d(const Tensor& x, const Tensor& w, const Tensor& bias, st
   profile::ProfileScope scope("conv_transpose2d", x.dim() == 4 && w.dim() == 4 ? 2.0 * double(x.numel() / std::max<int64_t>(1, x.size(1))) * double(w.numel()) : 0.0);
   check_args("conv_transpose2d", x, w, bias, 0);
   const cpu::Conv2dGeometry g = geometry(w, stride, padding);
+  if (profile::by_shape()) scope.detail(conv_shape(x, w, g, true));
   for (int i = 0; i < 2; ++i)
     if (output_padding[i] < 0 || output_padding[i] >= stride[i])
       throw std::invalid_argument("conv_transpose2d: output_padding must be in [0, stride), got output_padding " + std::to_string(output_padding[0]) +

@@ -193,11 +193,13 @@ struct LinearBackward final : Node {
     // is a long-K product with few output tiles).
     if (x_needs) {
       profile::ProfileScope part("linear_backward/dx", 2.0 * double(g2.shape()[0]) * double(g2.shape()[1]) * double(in));
+      if (profile::by_shape()) part.detail(profile::product_shape(g2.shape()[0], in, g2.shape()[1]));
       gx = empty(x_shape, grad_dtype, g2.device());
       bmm_into(g2p, wv, view::reshape_view(gx, {g2.shape()[0], in}), 0.0);  // [M, out] @ [out, in]
     }
     if (w_needs) {
       profile::ProfileScope part("linear_backward/dw", 2.0 * double(g2.shape()[0]) * double(g2.shape()[1]) * double(in));
+      if (profile::by_shape()) part.detail(profile::product_shape(g2.shape()[1], in, g2.shape()[0]));
       gw = empty(wv.shape(), grad_dtype, g2.device());
       bmm_into(view::transpose(g2p, 0, 1), xv, gw, 0.0);  // [out, M] @ [M, in]
     }
@@ -260,6 +262,7 @@ Tensor linear(const Tensor& x, const Tensor& w, const Tensor& b) {
   if (x.dim() < 1 || x.shape().back() != w.shape()[1])
     throw std::invalid_argument("linear: x " + shape_str(x.shape()) + " does not end in in_features = " + std::to_string(w.shape()[1]) + " of weight " + shape_str(w.shape()));
   const int64_t out = w.shape()[0];
+  if (profile::by_shape()) scope.detail(profile::product_shape(x.numel() / w.shape()[1], out, w.shape()[1]));
   if (b.defined()) {
     ops_detail::device_of("linear", {&x, &b});
     ops_detail::same_dtype("linear", x, b);
