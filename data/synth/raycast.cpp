@@ -205,6 +205,41 @@ bool RayCaster::occluded(const Vec3& o, const Vec3& d, double t_max, double t_mi
   return blocked;
 }
 
+namespace {
+
+// The crossing of f in [a, b] with f(a) > 0 >= f(b), to a bracket of kGroundTol, its midpoint returned.
+// Illinois (regula falsi whose end that stays twice in a row has its f halved): ~5 evaluations of the
+// height field where bisection took 16, which was most of a frame's rendering time. f has jumps (the
+// kerbs), where the secant crawls: any step that does not halve the bracket is followed by a bisection,
+// so the bracket at least halves every two evaluations.
+template <typename F>
+double refine_crossing(const F& f, double a, double fa, double b, double fb) {
+  constexpr double kGroundTol = 1e-5;  // metres along the ray; bisection of a 1 m step to 16 halvings gave 1.5e-5
+  constexpr double kHeightTol = 1e-7;  // metres above / below the surface: the point is on it
+  int kept = 0;                        // +1: b moved last time, -1: a moved last time
+  bool bisect = false;
+  for (int it = 0; it < 64 && b - a > kGroundTol; ++it) {
+    const double width = b - a;
+    double m = bisect ? 0.5 * (a + b) : b - fb * (b - a) / (fb - fa);  // fb - fa < 0: no division by zero
+    if (!(m > a && m < b)) m = 0.5 * (a + b);                          // rounding at a tiny bracket
+    const double fm = f(m);
+    if (std::abs(fm) <= kHeightTol) return m;
+    if (fm > 0) {
+      a = m, fa = fm;
+      if (kept == -1) fb *= 0.5;
+      kept = -1;
+    } else {
+      b = m, fb = fm;
+      if (kept == +1) fa *= 0.5;
+      kept = +1;
+    }
+    bisect = b - a > 0.5 * width;
+  }
+  return 0.5 * (a + b);
+}
+
+}  // namespace
+
 Hit RayCaster::intersect_ground(const Vec3& o, const Vec3& d, double t_max, double t_min) const {
   const Ground& g = scene_.ground;
   // Only the part of the ray inside the global height band can touch the ground.
@@ -244,12 +279,7 @@ Hit RayCaster::intersect_ground(const Vec3& o, const Vec3& d, double t_max, doub
       double tn = std::min(t + step, tb);
       const double fn = f(tn);
       if (fn <= 0) {
-        double a = t, b = tn;  // f(a) > 0 >= f(b)
-        for (int it = 0; it < 16; ++it) {
-          const double m = 0.5 * (a + b);
-          (f(m) > 0 ? a : b) = m;
-        }
-        hit.t = 0.5 * (a + b), hit.kind = HitKind::ground;
+        hit.t = refine_crossing(f, t, ft, tn, fn), hit.kind = HitKind::ground;
         return false;
       }
       t = tn, ft = fn;
@@ -259,9 +289,14 @@ Hit RayCaster::intersect_ground(const Vec3& o, const Vec3& d, double t_max, doub
   });
   if (hit.kind == HitKind::none || hit.t <= t_min) return Hit{};
   const Vec3 p = o + d * hit.t;
+  // The smooth part's gradient exactly; the relief's by central differences 2 cm wide, so a hit
+  // within 2 cm of a kerb gets the kerb face's steep normal (and no trigonometry: the waves were most
+  // of the four height evaluations this took).
   const double e = 0.02;
-  const double gx = (g.height(p.x + e, p.y) - g.height(p.x - e, p.y)) / (2 * e);
-  const double gy = (g.height(p.x, p.y + e) - g.height(p.x, p.y - e)) / (2 * e);
+  double gx, gy;
+  g.base_gradient(p.x, p.y, gx, gy);
+  gx += (g.relief(p.x + e, p.y) - g.relief(p.x - e, p.y)) / (2 * e);
+  gy += (g.relief(p.x, p.y + e) - g.relief(p.x, p.y - e)) / (2 * e);
   hit.normal = normalized(Vec3{-gx, -gy, 1});
   if (dot(hit.normal, d) > 0) hit.normal = -hit.normal;
   hit.local = p;

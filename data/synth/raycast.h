@@ -2,7 +2,7 @@
 // Ray casting against a Scene (domain.md 5.5.1): a uniform 2-D grid over the world (4 m cells)
 // holds each primitive in every cell its bounding box touches, and a 2-D DDA walks the cells a
 // ray crosses, so a ray tests ~5-15 primitives instead of hundreds. The height-field ground has
-// its own coarse grid of height bounds: the ray only marches (and then bisects) inside the
+// its own coarse grid of height bounds: the ray only marches (and then refines the crossing) inside the
 // cells whose height band it actually passes through.
 //
 // Everything here is in the world frame of the scene (scene.h); the callers (camera renderer,

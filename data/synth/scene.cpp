@@ -117,7 +117,15 @@ int Ground::road_at(double x, double y) const {
   return -1;
 }
 
-double Ground::height(double x, double y) const {
+void Ground::base_gradient(double x, double y, double& gx, double& gy) const {
+  gx = slope_x, gy = slope_y;
+  for (const Wave& w : waves) {
+    const double c = w.amp * std::cos(w.kx * x + w.ky * y + w.phase);
+    gx += c * w.kx, gy += c * w.ky;
+  }
+}
+
+double Ground::relief(double x, double y) const {
   // Crown: a parabola, `crown` at the centre line, 0 at the kerbs. Where two roads overlap (an
   // intersection) the higher crown wins, which keeps the surface continuous across the edge.
   double rise = -1;
@@ -128,8 +136,10 @@ double Ground::height(double x, double y) const {
       rise = std::max(rise, crown * (1.0 - q * q));
     }
   }
-  return base(x, y) + (rise >= 0 ? rise : curb);
+  return rise >= 0 ? rise : curb;
 }
+
+double Ground::height(double x, double y) const { return base(x, y) + relief(x, y); }
 
 GroundRegion Ground::region(double x, double y) const {
   if (road_at(x, y) >= 0) return GroundRegion::road;

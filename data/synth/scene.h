@@ -99,9 +99,12 @@ struct Ground {
   double lipschitz = 0.1;                 // bound on |grad h| away from curbs (smooth parts)
   double h_min = -1, h_max = 1;           // bounds of h over the whole world
 
-  // Smooth part only (slope + waves + offset).
+  // Smooth part only (slope + waves + offset), and its exact gradient (dz/dx, dz/dy).
   double base(double x, double y) const;
-  // Full surface height and the region it belongs to.
+  void base_gradient(double x, double y, double& gx, double& gy) const;
+  // The roads' relief on top of it: the crown on a road, the curb height off every road.
+  double relief(double x, double y) const;
+  // Full surface height (base + relief) and the region it belongs to.
   double height(double x, double y) const;
   GroundRegion region(double x, double y) const;
   // Index of the first road containing (x, y) kerb to kerb, or -1.

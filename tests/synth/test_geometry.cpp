@@ -106,11 +106,13 @@ TEST_CASE("synth/geometry/closest_point") {
 
 TEST_CASE("synth/raycast/ground_hits_lie_on_the_height_field") {
   // Rays from sensor height downwards in all directions: the hit must satisfy z = h(x, y)
-  // (bisection to < 0.1 mm) except on a kerb face, where z lies between the two levels. And the
-  // grid traversal must agree with a brute-force test of every primitive.
+  // (refined to |z - h| <= 1e-7 m or a 1e-5 m bracket along the ray) except on a kerb face, where z lies
+  // between the two levels; off the kerbs its normal is the height field's (the smooth part's gradient
+  // is analytic, so checked here against central differences of h). And the grid traversal must agree
+  // with a brute-force test of every primitive.
   const Scene sc = generate_scene(4242);
   const RayCaster rc(sc);
-  int ground = 0, kerb = 0, checked = 0;
+  int ground = 0, kerb = 0, checked = 0, smooth_normals = 0;
   for (int k = 0; k < 2000; ++k) {
     const double az = 2 * kPi * k / 2000.0, el = -deg2rad(1 + 29 * ((k * 37) % 100) / 100.0);
     const Vec3 o{0.9, 0, 1.8}, d{std::cos(el) * std::cos(az), std::cos(el) * std::sin(az), std::sin(el)};
@@ -127,12 +129,23 @@ TEST_CASE("synth/raycast/ground_hits_lie_on_the_height_field") {
     if (h.kind != HitKind::ground) continue;
     const Vec3 p = o + d * h.t;
     const double dz = p.z - sc.ground.height(p.x, p.y);
-    if (std::abs(dz) < 1e-4) ++ground;
-    else if (std::abs(dz) <= sc.ground.curb + sc.ground.crown + 1e-3) ++kerb;
+    if (std::abs(dz) < 2e-5) {
+      ++ground;
+      const double e = 1e-4, hx = sc.ground.height(p.x + e, p.y), hy = sc.ground.height(p.x, p.y + e);
+      const double gx = (hx - sc.ground.height(p.x - e, p.y)) / (2 * e), gy = (hy - sc.ground.height(p.x, p.y - e)) / (2 * e);
+      if (std::abs(hx - sc.ground.height(p.x - e, p.y)) < 0.01 && std::abs(hy - sc.ground.height(p.x, p.y - e)) < 0.01 &&
+          std::abs(sc.ground.relief(p.x + 0.03, p.y) - sc.ground.relief(p.x - 0.03, p.y)) < 0.01 &&
+          std::abs(sc.ground.relief(p.x, p.y + 0.03) - sc.ground.relief(p.x, p.y - 0.03)) < 0.01) {  // no kerb within 3 cm
+        const Vec3 n = normalized(Vec3{-gx, -gy, 1});
+        CHECK(dot(h.normal, n) > 1 - 1e-6);
+        ++smooth_normals;
+      }
+    } else if (std::abs(dz) <= sc.ground.curb + sc.ground.crown + 1e-3) ++kerb;
     else FAIL_CHECK("ground hit " << dz << " m off the surface");
   }
   CHECK(checked > 1500);
   CHECK(ground > 1000);
+  CHECK(smooth_normals > 900);
   CHECK(kerb < ground / 10);
 }
 
