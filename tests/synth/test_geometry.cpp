@@ -131,11 +131,13 @@ TEST_CASE("synth/raycast/ground_hits_lie_on_the_height_field") {
     const double dz = p.z - sc.ground.height(p.x, p.y);
     if (std::abs(dz) < 2e-5) {
       ++ground;
-      const double e = 1e-4, hx = sc.ground.height(p.x + e, p.y), hy = sc.ground.height(p.x, p.y + e);
-      const double gx = (hx - sc.ground.height(p.x - e, p.y)) / (2 * e), gy = (hy - sc.ground.height(p.x, p.y - e)) / (2 * e);
-      if (std::abs(hx - sc.ground.height(p.x - e, p.y)) < 0.01 && std::abs(hy - sc.ground.height(p.x, p.y - e)) < 0.01 &&
-          std::abs(sc.ground.relief(p.x + 0.03, p.y) - sc.ground.relief(p.x - 0.03, p.y)) < 0.01 &&
-          std::abs(sc.ground.relief(p.x, p.y + 0.03) - sc.ground.relief(p.x, p.y - 0.03)) < 0.01) {  // no kerb within 3 cm
+      const Ground& gr = sc.ground;
+      const bool near_kerb = std::abs(gr.relief(p.x + 0.03, p.y) - gr.relief(p.x - 0.03, p.y)) > 0.01 ||
+                             std::abs(gr.relief(p.x, p.y + 0.03) - gr.relief(p.x, p.y - 0.03)) > 0.01;
+      if (!near_kerb) {
+        const double e = 1e-4;
+        const double gx = (gr.height(p.x + e, p.y) - gr.height(p.x - e, p.y)) / (2 * e);
+        const double gy = (gr.height(p.x, p.y + e) - gr.height(p.x, p.y - e)) / (2 * e);
         const Vec3 n = normalized(Vec3{-gx, -gy, 1});
         CHECK(dot(h.normal, n) > 1 - 1e-6);
         ++smooth_normals;
