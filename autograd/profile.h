@@ -3,7 +3,7 @@
 //
 // Every op's forward opens a ProfileScope with its name (and its FLOPs where they are known), and
 // the backward engine opens one per node it runs, so the table splits the step into forward and
-// backward per op family. When the variable is unset a scope costs one branch.
+// backward per op family. When the variable is unset a scope costs one branch (and an empty string).
 //
 // On the GPU an op only queues kernels, so once a CUDA device is in use every scope waits for the
 // device at its start and end (clock_now): each op's GPU time lands in its own row. This makes a
