@@ -22,7 +22,10 @@ struct Table {
   std::vector<ProfileRow> sorted() {
     std::lock_guard<std::mutex> lock(mutex);
     std::vector<ProfileRow> out;
-    for (const auto& [name, row] : entries) out.push_back(row);
+    for (const auto& [name, row] : entries) {
+      out.push_back(row);
+      out.back().name = name;
+    }
     std::sort(out.begin(), out.end(), [](const ProfileRow& a, const ProfileRow& b) { return a.seconds > b.seconds; });
     return out;
   }
@@ -88,8 +91,7 @@ void record(const char* name, const std::string& detail, double seconds, double 
   Table& t = table();
   std::lock_guard<std::mutex> lock(t.mutex);
   const std::string key = detail.empty() ? std::string(name) : std::string(name) + " " + detail;
-  ProfileRow& e = t.entries[key];
-  if (e.calls == 0) e.name = key;
+  ProfileRow& e = t.entries[key];  // its name is filled from the key when the table is read
   e.seconds += seconds;
   e.flops += flops;
   e.calls++;
