@@ -4,7 +4,11 @@
 //
 //   synth/generate/tiny/threads:N          scene + rig + images + LiDAR + in-memory Frame (a
 //                                          training sample: no ground truth), N threads each
-//                                          generating their own samples (time = per sample)
+//                                          generating their own samples on one OpenMP thread
+//                                          (time = per sample)
+//   synth/generate/tiny/omp_threads:N      the same, one sample at a time with its camera rows and
+//                                          LiDAR rings split over N OpenMP threads (what the CPU
+//                                          trainer does at the start of a step)
 //   synth/generate_queries/tiny/threads:N  the same plus the training query sampler (when
 //                                          data/query_sampler.h exists)
 //   synth/generate_gt/tiny/threads:1       a validation sample (+ Occ3D-style ground truth)
@@ -12,6 +16,8 @@
 // Samples cycle over the four rig families (index i -> family i % 4), so each figure is the
 // family mix a training run sees.
 #include <benchmark/benchmark.h>
+
+#include <omp.h>
 
 #include <atomic>
 
@@ -38,6 +44,7 @@ SynthConfig tiny(SynthConfig::GroundTruth gt) {
 
 void generate(benchmark::State& state) {
   const SynthConfig c = tiny(SynthConfig::GroundTruth::never);
+  omp_set_num_threads(1);  // per core: the benchmark's threads are the parallelism
   int64_t i = state.thread_index() * 1000;
   for (auto _ : state) {
     SynthSample s = generate_sample(kSeed, i++, c);
@@ -47,10 +54,25 @@ void generate(benchmark::State& state) {
 }
 BENCHMARK(generate)->Name("synth/generate/tiny")->Threads(1)->Threads(2)->Unit(benchmark::kMillisecond);
 
+void generate_omp(benchmark::State& state) {
+  const SynthConfig c = tiny(SynthConfig::GroundTruth::never);
+  const int saved = omp_get_max_threads();
+  omp_set_num_threads(int(state.range(0)));
+  int64_t i = 0;
+  for (auto _ : state) {
+    SynthSample s = generate_sample(kSeed, i++, c);
+    benchmark::DoNotOptimize(s.frame.points.data<float>());
+  }
+  omp_set_num_threads(saved);
+  state.SetItemsProcessed(state.iterations());
+}
+BENCHMARK(generate_omp)->Name("synth/generate/tiny/omp_threads")->Arg(1)->Arg(2)->UseRealTime()->Unit(benchmark::kMillisecond);
+
 #ifdef VIGT_BENCH_HAVE_QUERIES
 void generate_queries(benchmark::State& state) {
   const SynthConfig c = tiny(SynthConfig::GroundTruth::never);
   const data::QuerySamplerConfig q;
+  omp_set_num_threads(1);
   int64_t i = state.thread_index() * 1000;
   for (auto _ : state) {
     SynthSample s = generate_sample(kSeed, i, c);
@@ -65,6 +87,7 @@ BENCHMARK(generate_queries)->Name("synth/generate_queries/tiny")->Threads(1)->Th
 
 void generate_gt(benchmark::State& state) {
   const SynthConfig c = tiny(SynthConfig::GroundTruth::always);
+  omp_set_num_threads(1);
   int64_t i = 0;
   for (auto _ : state) {
     SynthSample s = generate_sample(kSeed, i++, c);
@@ -76,6 +99,7 @@ BENCHMARK(generate_gt)->Name("synth/generate_gt/tiny")->Threads(1)->Unit(benchma
 // Parts, on pre-built scenes of the same samples.
 void part(benchmark::State& state) {
   const int which = int(state.range(0));
+  omp_set_num_threads(1);
   int64_t i = 0;
   for (auto _ : state) {
     state.PauseTiming();

@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <vector>
 
 #include "data/synth/render.h"
 
@@ -49,7 +50,15 @@ LidarSweep simulate_lidar(const RayCaster& caster, const LidarModel& lidar, uint
   const Vec3 o_ego = lidar.lidar_to_ego.t;
   const Vec3 o = sc.ego_to_world.apply(o_ego);
   const double jitter = deg2rad(0.02);
+  // Rings in parallel, each into its own buffer, joined in ring order: the sweep is the same for any
+  // thread count (every ray's noise comes from its own Philox counter).
+  std::vector<std::vector<float>> ring_points(static_cast<size_t>(rings));
+  std::vector<std::vector<uint8_t>> ring_ego(static_cast<size_t>(rings));
+#pragma omp parallel for schedule(dynamic, 1)
   for (int ring = 0; ring < rings; ++ring) {
+    std::vector<float>& points = ring_points[size_t(ring)];
+    std::vector<uint8_t>& ego_hit = ring_ego[size_t(ring)];
+    points.reserve(size_t(steps) * 5);
     const double el0 = deg2rad(lidar.elevations_deg[size_t(ring)]);
     for (int a = 0; a < steps; ++a) {
       const uint64_t ray = uint64_t(ring) * uint64_t(steps) + uint64_t(a);
@@ -85,9 +94,13 @@ LidarSweep simulate_lidar(const RayCaster& caster, const LidarModel& lidar, uint
       if (rho * cos_inc / ((t / r0) * (t / r0)) < thr) continue;
       const double range = t + 0.02 * normal_from_u32(r2[0], r2[1]);  // range noise sigma 2 cm
       const double intensity = std::clamp(std::round(255.0 * rho * cos_inc * (1 + 0.1 * normal_from_u32(r2[2], r2[3]))), 0.0, 255.0);
-      sweep.points.insert(sweep.points.end(), {float(ds.x * range), float(ds.y * range), float(ds.z * range), float(intensity), float(ring)});
-      sweep.ego_hit.push_back(is_ego ? 1 : 0);
+      points.insert(points.end(), {float(ds.x * range), float(ds.y * range), float(ds.z * range), float(intensity), float(ring)});
+      ego_hit.push_back(is_ego ? 1 : 0);
     }
+  }
+  for (int ring = 0; ring < rings; ++ring) {
+    sweep.points.insert(sweep.points.end(), ring_points[size_t(ring)].begin(), ring_points[size_t(ring)].end());
+    sweep.ego_hit.insert(sweep.ego_hit.end(), ring_ego[size_t(ring)].begin(), ring_ego[size_t(ring)].end());
   }
   return sweep;
 }

@@ -199,6 +199,9 @@ Tensor render_camera(const RayCaster& caster, const CameraModel& cam, uint64_t c
   const Vec3 o_ego = cam.cam_to_ego.t;
   const Vec3 o = sc.ego_to_world.apply(o_ego);
   const double inv_s2 = 1.0 / (S * S);
+  // Rows in parallel: every pixel depends only on its own rays and its own Philox counter, so the
+  // image is the same for any thread count. Dynamic: sky rows cost a fraction of ground rows.
+#pragma omp parallel for schedule(dynamic, 1)
   for (int j = 0; j < H; ++j)
     for (int i = 0; i < W; ++i) {
       Vec3 acc{0, 0, 0};
@@ -248,6 +251,7 @@ Tensor render_depth(const RayCaster& caster, const CameraModel& cam, double max_
   float* dp = out.data<float>();
   const Vec3 o = sc.ego_to_world.apply(cam.cam_to_ego.t);
   const Mat3 ego_to_cam = cam.cam_to_ego.R.transposed();
+#pragma omp parallel for schedule(dynamic, 1)
   for (int j = 0; j < cam.height; ++j)
     for (int i = 0; i < cam.width; ++i) {
       Vec3 oe, de;

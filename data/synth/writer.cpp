@@ -12,6 +12,8 @@
 #include <nlohmann/json.hpp>
 #include <thread>
 
+#include <omp.h>
+
 #include "data/data_error.h"
 #include "data/synth/npz.h"
 
@@ -164,7 +166,11 @@ void write_dataset(uint64_t seed, int64_t num_scenes, const fs::path& out, const
   std::atomic<int64_t> next{0};
   std::exception_ptr error;
   std::mutex error_mutex;
+  // Several scenes at once: each thread renders its own with one OpenMP thread (the renderer's
+  // parallel rows would otherwise start a team of every core on each of them).
+  const int saved_omp_threads = omp_get_max_threads();
   auto work = [&] {
+    if (threads > 1) omp_set_num_threads(1);
     while (true) {
       const int64_t i = next.fetch_add(1);
       if (i >= num_scenes) return;
@@ -187,6 +193,7 @@ void write_dataset(uint64_t seed, int64_t num_scenes, const fs::path& out, const
   for (int t = 1; t < threads; ++t) pool.emplace_back(work);
   work();
   for (auto& t : pool) t.join();
+  omp_set_num_threads(saved_omp_threads);
   if (error) std::rethrow_exception(error);
 
   Json index;

@@ -8,6 +8,8 @@
 #include <set>
 #include <thread>
 
+#include <omp.h>
+
 #include "data/data_error.h"
 #include "data/frame.h"
 #include "data/image_io.h"
@@ -198,6 +200,37 @@ TEST_CASE("synth/sample/streaming_is_thread_independent") {
   double top_b = 0, bottom_b = 0;
   for (int64_t i = 0; i < W; ++i) top_b += p[2 * H * W + i], bottom_b += p[2 * H * W + (H - 1) * W + i];
   CHECK(top_b / W > bottom_b / W);
+}
+
+TEST_CASE("synth/sample/same_for_any_openmp_thread_count") {
+  // Camera rows and LiDAR rings are split over the OpenMP team (dynamic schedule); every pixel and
+  // every ray is its own computation and the rings are joined in ring order, so 1, 2 and 3 threads
+  // (an uneven split) give the same bytes, for RGB and depth images alike.
+  const int saved = omp_get_max_threads();
+  SynthConfig depth;
+  depth.image_content = SynthConfig::ImageContent::depth;
+  for (const SynthConfig& config : {SynthConfig{}, depth}) {
+    omp_set_num_threads(1);
+    const SynthSample one = generate_sample(23, 5, config);
+    for (int threads : {2, 3}) {
+      CAPTURE(threads);
+      omp_set_num_threads(threads);
+      const SynthSample many = generate_sample(23, 5, config);
+      REQUIRE(many.images.size() == one.images.size());
+      for (size_t c = 0; c < one.images.size(); ++c) CHECK(same_bytes(one.images[c], many.images[c]));
+      REQUIRE(many.sweeps.size() == one.sweeps.size());
+      for (size_t l = 0; l < one.sweeps.size(); ++l) {
+        CHECK(one.sweeps[l].points == many.sweeps[l].points);
+        CHECK(one.sweeps[l].ego_hit == many.sweeps[l].ego_hit);
+      }
+      CHECK(same_bytes(one.frame.points, many.frame.points));
+    }
+  }
+  omp_set_num_threads(saved);
+  // Points come ring by ring, as one thread writes them (the ring is the record's 5th value).
+  const LidarSweep& sweep = generate_sample(23, 5).sweeps[0];
+  REQUIRE(sweep.size() > 100);
+  for (int64_t i = 1; i < sweep.size(); ++i) REQUIRE(sweep.points[size_t(5 * i + 4)] >= sweep.points[size_t(5 * (i - 1) + 4)]);
 }
 
 TEST_CASE("synth/cli/same_command_twice_gives_identical_folders") {
