@@ -40,16 +40,20 @@ TEST_CASE("loader/several workers give the same batches in the same order, also 
   auto source = open_source("synth:seed=2,scenes=16");
   TrainConfig cfg;
   cfg.queries.positives = cfg.queries.negatives = 64;
-  BatchLoader one(*source, 28, cfg, 4), three(*source, 28, cfg, 4, 0, 1, 3);
-  // 0..4 in order (served from three threads), then a jump back to 2 (a resume) and on.
+  BatchLoader one(*source, 28, cfg, 4), three(*source, 28, cfg, 4, 0, 1, 3), none(*source, 28, cfg, 4, 0, 1, 0);
+  // 0..4 in order (served from three threads, or prepared in get() with none), then a jump back to 2
+  // (a resume) and on.
   for (int64_t step : {0, 1, 2, 3, 4, 2, 3, 7}) {
     CAPTURE(step);
-    const Batch x = three.get(step), y = one.make(step);
-    CHECK(to_vector(x.queries) == to_vector(y.queries));
-    CHECK(to_vector(x.labels) == to_vector(y.labels));
-    CHECK(to_vector(x.cameras[0].images[0]) == to_vector(y.cameras[0].images[0]));
+    const Batch y = one.make(step);
+    for (BatchLoader* loader : {&three, &none}) {
+      const Batch x = loader->get(step);
+      CHECK(to_vector(x.queries) == to_vector(y.queries));
+      CHECK(to_vector(x.labels) == to_vector(y.labels));
+      CHECK(to_vector(x.cameras[0].images[0]) == to_vector(y.cameras[0].images[0]));
+    }
   }
-  CHECK_THROWS_WITH_AS(BatchLoader(*source, 28, cfg, 4, 0, 1, 0), doctest::Contains("workers must be >= 1"), std::invalid_argument);
+  CHECK_THROWS_WITH_AS(BatchLoader(*source, 28, cfg, 4, 0, 1, -1), doctest::Contains("workers must be >= 0"), std::invalid_argument);
 }
 
 TEST_CASE("loader/camera dropout drops only non-front cameras, deterministically") {

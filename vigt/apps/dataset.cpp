@@ -226,7 +226,7 @@ BatchLoader::BatchLoader(const FrameSource& source, int64_t short_side, const Tr
     : source_(source), short_side_(short_side), cfg_(cfg), seed_(seed), shard_(shard), shards_(shards), workers_(workers) {
   if (shards < 1 || shard < 0 || shard >= shards)
     throw std::invalid_argument("BatchLoader: shard " + std::to_string(shard) + " of " + std::to_string(shards));
-  if (workers < 1) throw std::invalid_argument("BatchLoader: workers must be >= 1, got " + std::to_string(workers));
+  if (workers < 0) throw std::invalid_argument("BatchLoader: workers must be >= 0, got " + std::to_string(workers));
   std::map<std::string, std::vector<int64_t>> families;
   for (int64_t i : source.indices("train")) families[source.info(i).family].push_back(i);
   if (families.empty()) throw std::runtime_error("the data has no training samples");

@@ -84,13 +84,17 @@ Batch to_device(Batch batch, Device device);
 //
 // `workers` batches are prepared at once, each on its own thread with one OpenMP thread (steps
 // s+1 .. s+workers while step s trains): a GPU step is shorter than one synthetic sample takes to
-// render. Each batch is still a pure function of its step, so the worker count changes no result.
+// render. workers = 0 prepares each batch in get(), on the calling thread and its whole OpenMP team
+// (the renderer and the LiDAR simulator run their rows and rings in parallel): the CPU trainer's
+// way, since a worker thread there competes with the team for the same cores and every parallel
+// region it preempts waits for it (bench/NOTES.md, "Data preparation"). Each batch is a pure function
+// of its step, so the worker count changes no result.
 class BatchLoader {
  public:
   BatchLoader(const FrameSource& source, int64_t short_side, const TrainConfig& cfg, uint64_t seed, int64_t shard = 0,
               int64_t shards = 1, int64_t workers = 1);
   ~BatchLoader();
-  Batch get(int64_t step);  // blocks until step's batch is ready; prefetches the next `workers` steps
+  Batch get(int64_t step);  // blocks until step's batch is ready; prefetches the next `workers` steps (0: none)
   Batch make(int64_t step) const;
   const std::vector<std::string>& families() const { return family_names_; }
 

@@ -288,7 +288,7 @@ int main(int argc, char** argv) {
   int64_t steps = -1, threads = 0, stop_after = -1;
   uint64_t seed = 0;
   bool quiet = false;
-  int64_t batch_size = -1, loader_workers = 0;
+  int64_t batch_size = -1, loader_workers = -1;
   CommOptions comm_options;
   double bucket_mb = 16;
   std::string fault, device_arg = "cpu";
@@ -306,7 +306,10 @@ int main(int argc, char** argv) {
   apps::add_precision_flags(app, precision);
   app.add_flag("--quiet", quiet, "no progress bar");
   app.add_option("--stop-after", stop_after, "stop as if interrupted once this step is reached (checkpoint, exit 130)");
-  app.add_option("--loader-workers", loader_workers, "batches prepared in parallel ahead of the step (default: 1 on the CPU, 4 with --device cuda)");
+  app.add_option("--loader-workers", loader_workers,
+                 "batches prepared on their own threads ahead of the step (default: 0 on the CPU - each batch is prepared "
+                 "at the start of its step on all --threads -, 4 with --device cuda)")
+      ->check(CLI::NonNegativeNumber);
   app.add_option("--batch-size", batch_size, "samples per rank and step (default: the config's train.batch_size)");
   app.add_option("--dist", comm_options.backend, "data parallelism: auto (mpi when launched by mpirun/srun), single, mpi, nccl");
   app.add_option("--comm-timeout", comm_options.timeout_s, "seconds a collective may wait for the other ranks before the job is ended");
@@ -411,7 +414,8 @@ int main(int argc, char** argv) {
 
     auto source = open_source(data_spec);
     const int64_t short_side = mcfg.image_short_side;
-    if (loader_workers <= 0) loader_workers = device == Device::cuda ? 4 : 1;
+    // On the CPU a prefetch thread would compete with the OpenMP team for the same cores (dataset.h).
+    if (loader_workers < 0) loader_workers = device == Device::cuda ? 4 : 0;
     BatchLoader loader(*source, short_side, tcfg, seed, rank, world, loader_workers);
     const auto val = tcfg.val_every > 0 ? validation_samples(*source, short_side, tcfg, seed, tcfg.val_samples) : std::vector<TrainSample>{};
     std::vector<data::Frame> val_frames;  // the same scenes, for depth along their LiDAR rays
