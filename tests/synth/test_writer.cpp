@@ -228,7 +228,8 @@ TEST_CASE("synth/sample/same_for_any_openmp_thread_count") {
   }
   omp_set_num_threads(saved);
   // Points come ring by ring, as one thread writes them (the ring is the record's 5th value).
-  const LidarSweep& sweep = generate_sample(23, 5).sweeps[0];
+  const SynthSample sample = generate_sample(23, 5);
+  const LidarSweep& sweep = sample.sweeps[0];
   REQUIRE(sweep.size() > 100);
   for (int64_t i = 1; i < sweep.size(); ++i) REQUIRE(sweep.points[size_t(5 * i + 4)] >= sweep.points[size_t(5 * (i - 1) + 4)]);
 }
