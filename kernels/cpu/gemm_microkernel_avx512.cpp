@@ -290,14 +290,16 @@ void direct_tile(const GemmArgs<float>& g, int64_t i0, int64_t j0, DirectB bsrc,
   auto load = [last](int v, const float* src) {
     return v == NV - 1 ? _mm512_maskz_loadu_ps(last, src) : _mm512_loadu_ps(src);
   };
-  // The tile's C lines are fetched for writing while the k loop runs, one line per k step: batches of
+  // The tile's C lines are fetched into L1 while the k loop runs, one line per k step: batches of
   // small products (96 x 64^3, 4.7 MB, outside L2) otherwise stall on C's write misses at the store
   // (Zen 5: +5 %), but all ROWS x NV lines at once fill the core's miss buffers ahead of the A and B
   // loads (Intel Xeon here: 8 % slower than no prefetch at all; one a step: 5 % faster than none).
+  // A read prefetch (prefetcht0): that is what was measured - GCC compiled the _m_prefetchw this
+  // once called to prefetcht0 without -mprfchw, and clang does not declare it without that flag.
   float* const c_tile = g.c + i0 * g.ldc + j0;
   const int64_t c_lines = std::min<int64_t>(k, ROWS * NV);
   for (int64_t p = 0; p < k; ++p) {
-    if (p < c_lines) _m_prefetchw(c_tile + (p / NV) * g.ldc + 16 * (p % NV));
+    if (p < c_lines) _mm_prefetch(reinterpret_cast<const char*>(c_tile + (p / NV) * g.ldc + 16 * (p % NV)), _MM_HINT_T0);
     if (p < next_lines) _mm_prefetch(next + 64 * p, _MM_HINT_T1);
     const __m512 b0 = load(0, lo);
     const __m512 b1 = NV > 1 ? load(1, lo + 16) : b0;

@@ -111,7 +111,8 @@ TEST_CASE("synth/rig/families") {
   for (const auto& [family, counts] : cameras)
     for (uint64_t seed = 0; seed < 6; ++seed) {
       const Rig rig = make_rig(family, mix64(seed, 5), 56);
-      CAPTURE(family_name(family));
+      const std::string name = family_name(family);  // CAPTURE takes a reference: clang 14 cannot to a structured binding
+      CAPTURE(name);
       CHECK(counts.count(rig.cameras.size()) == 1);
       int fronts = 0;
       for (const CameraModel& c : rig.cameras) {

@@ -158,10 +158,11 @@ TEST_CASE("synth/writer/dataset_is_byte_identical_at_any_thread_count") {
   write_dataset(11, 6, b.path(), {}, 2);
   const auto ta = vigt::test::tree_bytes(a.path()), tb = vigt::test::tree_bytes(b.path());
   REQUIRE(ta.size() == tb.size());
-  for (const auto& [name, bytes] : ta) {
+  for (const auto& entry : ta) {  // not a structured binding: clang 14 cannot capture one in CAPTURE
+    const std::string& name = entry.first;
     CAPTURE(name);
     REQUIRE(tb.count(name) == 1);
-    CHECK(bytes == tb.at(name));
+    CHECK(entry.second == tb.at(name));
   }
   // 6 scenes: scene_000000..5 and the index; val/heldout ones have occupancy.npz (3, 4, 5).
   CHECK(ta.count("scenes.json") == 1);

@@ -186,8 +186,9 @@ TEST_CASE("train/clear errors for bad arguments") {
   CHECK(run(base_args(d, 1, 1) + " --device tpu") != 0);
   {
     // Where there is no GPU (CI) or no CUDA in the build, --device cuda says so; on a GPU it trains.
-    const auto [rc, out] = run_capture(base_args(d, 1, 1) + " --device cuda", log);
-    if (rc != 0) CHECK_MESSAGE(out.find("CUDA") != std::string::npos, out);
+    const auto result = run_capture(base_args(d, 1, 1) + " --device cuda", log);
+    const std::string& out = result.second;  // not a structured binding: clang 14 cannot capture one in CHECK_MESSAGE
+    if (result.first != 0) CHECK_MESSAGE(out.find("CUDA") != std::string::npos, out);
   }
   fs::remove(log);
   fs::remove_all(d);
