@@ -547,8 +547,9 @@ int main(int argc, char** argv) {
       const double mfu = gflops / (tcfg.peak_gflops * double(world));
       last_loss = loss_value;
 
-      // data_s: how long the step waited for its batch (the loader prepares batches ahead; a data_s near
-      // time_s means the input pipeline, not the model, sets the pace).
+      // data_s: how long the step waited for its batch (with loader workers the batches are prepared
+      // ahead and a data_s near time_s means the input pipeline, not the model, sets the pace; with
+      // --loader-workers 0, the CPU default, it is the batch's preparation on the step's threads).
       nlohmann::json m = {{"step", step}, {"loss", loss_value}, {"lr", lr}, {"grad_norm", grad_norm}, {"time_s", dt},
                           {"data_s", data_wait},
                           {"samples_per_s", samples_per_s}, {"gflops", gflops}, {"mfu", mfu}, {"skipped", skipped}};
