@@ -38,7 +38,6 @@ LidarSweep simulate_lidar(const RayCaster& caster, const LidarModel& lidar, uint
   sweep.model = lidar;
   const int rings = int(lidar.elevations_deg.size()), steps = lidar.azimuth_steps;
   sweep.rays = int64_t(rings) * steps;
-  sweep.points.reserve(size_t(sweep.rays) * 5 / 2);
   // Per-unit dropout rate p in [0.03, 0.08] (domain.md 5.6.3).
   Rng rng(mix64(sweep_key, 0xD209));
   const double p_drop = rng.uniform(0.03, 0.08);
@@ -98,6 +97,10 @@ LidarSweep simulate_lidar(const RayCaster& caster, const LidarModel& lidar, uint
       ego_hit.push_back(is_ego ? 1 : 0);
     }
   }
+  size_t returns = 0;
+  for (const std::vector<uint8_t>& e : ring_ego) returns += e.size();
+  sweep.points.reserve(5 * returns);
+  sweep.ego_hit.reserve(returns);
   for (int ring = 0; ring < rings; ++ring) {
     sweep.points.insert(sweep.points.end(), ring_points[size_t(ring)].begin(), ring_points[size_t(ring)].end());
     sweep.ego_hit.insert(sweep.ego_hit.end(), ring_ego[size_t(ring)].begin(), ring_ego[size_t(ring)].end());

@@ -111,7 +111,7 @@ TEST_CASE("synth/rig/families") {
   for (const auto& [family, counts] : cameras)
     for (uint64_t seed = 0; seed < 6; ++seed) {
       const Rig rig = make_rig(family, mix64(seed, 5), 56);
-      const std::string name = family_name(family);  // CAPTURE takes a reference: clang 14 cannot to a structured binding
+      const std::string name = family_name(family);  // not the binding itself: clang 14 cannot capture it in CAPTURE's lambda
       CAPTURE(name);
       CHECK(counts.count(rig.cameras.size()) == 1);
       int fronts = 0;

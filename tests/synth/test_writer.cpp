@@ -213,6 +213,10 @@ TEST_CASE("synth/sample/same_for_any_openmp_thread_count") {
   for (const SynthConfig& config : {SynthConfig{}, depth}) {
     omp_set_num_threads(1);
     const SynthSample one = generate_sample(23, 5, config);
+    // Points come ring by ring, as one thread writes them (the ring is the record's 5th value).
+    const LidarSweep& sweep = one.sweeps[0];
+    REQUIRE(sweep.size() > 100);
+    for (int64_t i = 1; i < sweep.size(); ++i) REQUIRE(sweep.points[size_t(5 * i + 4)] >= sweep.points[size_t(5 * (i - 1) + 4)]);
     for (int threads : {2, 3}) {
       CAPTURE(threads);
       omp_set_num_threads(threads);
@@ -228,11 +232,6 @@ TEST_CASE("synth/sample/same_for_any_openmp_thread_count") {
     }
   }
   omp_set_num_threads(saved);
-  // Points come ring by ring, as one thread writes them (the ring is the record's 5th value).
-  const SynthSample sample = generate_sample(23, 5);
-  const LidarSweep& sweep = sample.sweeps[0];
-  REQUIRE(sweep.size() > 100);
-  for (int64_t i = 1; i < sweep.size(); ++i) REQUIRE(sweep.points[size_t(5 * i + 4)] >= sweep.points[size_t(5 * (i - 1) + 4)]);
 }
 
 TEST_CASE("synth/cli/same_command_twice_gives_identical_folders") {
