@@ -67,6 +67,8 @@ endif()
 if(VIGT_HAVE_CUDA)
   vigt_bench(bench_cuda_gemm SOURCES bench_cuda_gemm.cpp DEPS vigt_kernels_cuda)
   vigt_bench(bench_cuda_attention SOURCES bench_cuda_attention.cpp DEPS vigt_autograd vigt_kernels_cuda)
+  # Copies, casts and resizes against cudaMemcpy's bandwidth in the same run.
+  vigt_bench(bench_cuda_memory SOURCES bench_cuda_memory.cpp DEPS vigt_kernels_cuda)
 endif()
 if(VIGT_HAVE_CUDA)
   # The whole model on the GPU (paper forward, training steps), the CPU's tiny step beside it.

@@ -19,6 +19,7 @@
 #include "kernels/cpu/elementwise.h"
 #include "kernels/cpu/gemm.h"
 #include "kernels/cuda/linalg.h"
+#include "kernels/cuda/reduce.h"
 #include "tensor/strided_loop.h"
 #include "tensor/view.h"
 
@@ -184,11 +185,22 @@ struct LinearBackward final : Node {
     const int64_t in = wv.shape()[1];
     const Tensor g2 = as_2d(g[0]);  // [M, out], grad_dtype
     Tensor g2p = g2;  // the products' operand (BF16 under autocast)
-    if (wv.dtype() != g2.dtype()) {
+    Tensor gb;
+    if (wv.dtype() != g2.dtype() && b_needs && g2.device() == Device::cuda && g2.dtype() == DType::f32 && wv.dtype() == DType::bf16 &&
+        g2.is_contiguous()) {
+      // One pass over g for the cast and the bias gradient (the same bits as the separate sum).
+      profile::ProfileScope part("linear_backward/cast_and_db");
+      Tensor cast_g = empty(g2.shape(), DType::bf16, Device::cuda), sums = empty({g2.shape()[1]}, DType::f32, Device::cuda);
+      if (cuda::cast_bf16_with_column_sums(g2, cast_g, sums)) {
+        g2p = cast_g;
+        gb = sums;
+      }
+    }
+    if (wv.dtype() != g2p.dtype()) {
       profile::ProfileScope part("linear_backward/autocast_cast");
       g2p = cast(g2, wv.dtype());
     }
-    Tensor gx, gw, gb;
+    Tensor gx, gw;
     // Nested profile rows: which of the three products dominates (a weight gradient over many rows
     // is a long-K product with few output tiles).
     if (x_needs) {
@@ -203,7 +215,7 @@ struct LinearBackward final : Node {
       gw = empty(wv.shape(), grad_dtype, g2.device());
       bmm_into(view::transpose(g2p, 0, 1), xv, gw, 0.0);  // [out, M] @ [M, in]
     }
-    if (b_needs) {  // column sums of g straight from the kernel (the general reduce walks g column by column)
+    if (b_needs && !gb.defined()) {  // column sums of g straight from the kernel (the general reduce walks g column by column)
       profile::ProfileScope part("linear_backward/db");
       if (g2.device() == Device::cpu && cpu::column_sums_supported(g2, Tensor())) {
         gb = empty({g2.shape()[1]}, g2.dtype(), g2.device());

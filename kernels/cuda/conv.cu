@@ -11,6 +11,7 @@
 #include "kernels/cuda/conv.h"
 #include "kernels/cuda/copy.h"
 #include "kernels/cuda/elementwise.h"
+#include "kernels/cuda/int_divider.h"
 #include "kernels/cuda/launch.cuh"
 #include "kernels/cuda/linalg.h"
 #include "kernels/cuda/reduce.h"
@@ -73,6 +74,33 @@ __global__ void im2col_kernel(ColGeometry g, int32_t rows, const Ti* img, int64_
           if (pos0 + j < p) out[pos0 + j] = run.v[j];
       }
     }
+  }
+}
+
+// BF16 autocast's forward columns, from a channels-last bf16 copy of x, in pixel-major order:
+//   colt[n][(oy, ox)][(ky, kx, c)] = x_cl[n][oy * sh - ph + ky][ox * sw - pw + kx][c]  (0 outside)
+// x_cl [count, H, W, C] bf16 contiguous, colt [count, Ho*Wo, kh*kw*C] bf16 contiguous, C % 8 == 0.
+// Each thread moves one 16-byte chunk (8 channels) at a time, chunk i of colt in order, so the
+// stores are contiguous across a warp and the loads contiguous within a tap's C channels; the index
+// arithmetic is one 32-bit multiply-high per level, once per 8 values. (im2col_kernel above reads
+// f32 NCHW and converts value by value: 0.67 TB/s at the DPT's 512 x 512 map, session 13.) The GEMM
+// reads colt transposed ([K, P] with K fastest, a K-major TMA operand) against the weight reordered
+// to [O, (ky, kx, c)].
+__global__ void im2col_channels_last_kernel(ColGeometry g, int64_t chunks, detail::IntDivider per_pixel, detail::IntDivider per_tap,
+                                            detail::IntDivider div_kw, detail::IntDivider div_wo, detail::IntDivider div_p,
+                                            const uint4* __restrict__ x_cl, uint4* __restrict__ colt) {
+  const int32_t h = int32_t(g.h), w = int32_t(g.w), c8 = int32_t(g.c / 8);
+  for (int64_t i = int64_t(blockIdx.x) * blockDim.x + threadIdx.x; i < chunks; i += int64_t(gridDim.x) * blockDim.x) {
+    const uint32_t ii = uint32_t(i);
+    const uint32_t np = per_pixel.quotient(ii), in_pixel = ii - np * per_pixel.divisor;  // (n, p); (tap, chunk)
+    const uint32_t tap = per_tap.quotient(in_pixel), chunk = in_pixel - tap * per_tap.divisor;
+    const uint32_t ky = div_kw.quotient(tap), kx = tap - ky * div_kw.divisor;
+    const uint32_t n = div_p.quotient(np), pix = np - n * div_p.divisor;
+    const uint32_t oy = div_wo.quotient(pix), ox = pix - oy * div_wo.divisor;
+    const int32_t y = int32_t(oy) * int32_t(g.sh) - int32_t(g.ph) + int32_t(ky), x = int32_t(ox) * int32_t(g.sw) - int32_t(g.pw) + int32_t(kx);
+    uint4 v = make_uint4(0, 0, 0, 0);
+    if (y >= 0 && y < h && x >= 0 && x < w) v = x_cl[((int64_t(n) * h + y) * w + x) * c8 + chunk];
+    colt[i] = v;
   }
 }
 
@@ -200,6 +228,35 @@ Tensor pointwise_columns(const Tensor& x, DType compute) {
   return in_compute_type(view::reshape_view(xc, {x.size(0), x.size(1), x.size(2) * x.size(3)}), compute);
 }
 
+// The BF16 autocast forward through channels-last columns (im2col_channels_last_kernel): x f32, w
+// bf16, C % 8 == 0 (16-byte chunks, and TMA's 16-byte row rule for K = kh * kw * C). out3 [N, O, P]
+// already holds the bias when beta is 1. False: not taken (the f32-NCHW im2col then runs).
+bool conv_forward_channels_last(const Tensor& x, const Tensor& w, const ColGeometry& cg, const Tensor& out3, double beta) {
+  if (x.dtype() != DType::f32 || w.dtype() != DType::bf16 || cg.c % 8 != 0) return false;
+  const int64_t n = x.size(0), o = w.size(0), p = cg.ho * cg.wo, k = cg.c * cg.kh * cg.kw;
+  if (n == 0 || p == 0) return false;
+  // x as bf16 channels-last: one tiled-transpose cast (kernels/cuda/copy.cu), 6 bytes a value.
+  Tensor x_cl = empty({n, cg.h, cg.w, cg.c}, DType::bf16, Device::cuda);
+  copy_into(view::permute(x_cl, {0, 3, 1, 2}), x);
+  Tensor w_r = empty({o, cg.kh, cg.kw, cg.c}, DType::bf16, Device::cuda);  // [O, (ky, kx, c)]
+  copy_into(view::permute(w_r, {0, 3, 1, 2}), w);
+  const Tensor wm = view::reshape_view(w_r, {o, k});
+  const int64_t group = group_size(n, k * p, 2);
+  if (group * p * (k / 8) >= detail::kNarrowIndexLimit) return false;  // 32-bit chunk indices (a 32 GiB image)
+  for (int64_t n0 = 0; n0 < n; n0 += group) {
+    const int64_t cnt = std::min(group, n - n0);
+    Tensor colt = empty({cnt, p, k}, DType::bf16, Device::cuda);
+    const int64_t chunks = cnt * p * (k / 8);
+    const uint4* src = reinterpret_cast<const uint4*>(static_cast<const __nv_bfloat16*>(x_cl.raw_data()) + n0 * cg.h * cg.w * cg.c);
+    im2col_channels_last_kernel<<<detail::grid_for(chunks), detail::kThreads>>>(
+        cg, chunks, detail::IntDivider(uint64_t(k / 8)), detail::IntDivider(uint64_t(cg.c / 8)), detail::IntDivider(uint64_t(cg.kw)),
+        detail::IntDivider(uint64_t(cg.wo)), detail::IntDivider(uint64_t(p)), src, static_cast<uint4*>(colt.raw_data()));
+    detail::check_launch("im2col_channels_last_kernel");
+    bmm(view::expand(wm, {cnt, o, k}), view::transpose(colt, 1, 2), view::narrow(out3, 0, n0, cnt), beta);
+  }
+  return true;
+}
+
 }  // namespace
 
 void conv2d_forward(const Tensor& x, const Tensor& w, const Tensor& bias, const Conv2dGeometry& g, const Tensor& out) {
@@ -214,6 +271,7 @@ void conv2d_forward(const Tensor& x, const Tensor& w, const Tensor& bias, const 
     return;
   }
   const ColGeometry cg = col_geometry(c, x.size(2), x.size(3), ho, wo, g);
+  if (conv_forward_channels_last(x, w, cg, out3, beta)) return;
   const int64_t group = group_size(n, k * p, dtype_size(ct));
   for (int64_t n0 = 0; n0 < n; n0 += group) {
     const int64_t cnt = std::min(group, n - n0);

@@ -9,7 +9,9 @@
 // tensor/strided_loop.h does for the CPU), so a contiguous tensor of any rank, or a contiguous one
 // against a broadcast scalar, becomes one flat dim, and the device computes offset = i * stride:
 // that is the contiguous fast path, with no division per element. Otherwise each thread turns its
-// linear index into one offset per operand with one div/mod per merged dim.
+// linear index into one offset per operand with one div/mod per merged dim: while the iteration
+// space has fewer than 2^31 elements, a 32-bit multiply-high per dim (kernels/cuda/int_divider.h)
+// instead of a 64-bit division routine.
 #include <cuda_runtime.h>
 
 #include <array>
@@ -17,6 +19,7 @@
 #include <stdexcept>
 #include <string>
 
+#include "kernels/cuda/int_divider.h"
 #include "kernels/cuda/runtime.h"
 #include "tensor/tensor.h"
 
@@ -24,11 +27,25 @@ namespace vigt::cuda::detail {
 
 inline constexpr int kMaxDims = 12;  // after merging; more dims than any tensor of this engine
 
+// Index spaces below this many elements take the 32-bit dividers.
+inline constexpr int64_t kNarrowIndexLimit = int64_t(1) << 31;
+
 template <int N>
 struct StridedIndexer {
   int nd = 1;
+  bool narrow = false;  // shape's product < 2^31: coordinates through div[] (set by prepare_division)
   int64_t shape[kMaxDims];
   int64_t strides[N][kMaxDims];
+  IntDivider div[kMaxDims];
+
+  // Host: call after shape[] / nd change.
+  void prepare_division() {
+    int64_t n = 1;
+    for (int d = 0; d < nd; ++d) n *= shape[d];
+    narrow = n < kNarrowIndexLimit;
+    if (narrow)
+      for (int d = 0; d < nd; ++d) div[d] = IntDivider(uint64_t(shape[d] < 1 ? 1 : shape[d]));
+  }
 
   __device__ __forceinline__ void offsets(int64_t linear, int64_t (&off)[N]) const {
     if (nd == 1) {
@@ -38,6 +55,17 @@ struct StridedIndexer {
     }
 #pragma unroll
     for (int k = 0; k < N; ++k) off[k] = 0;
+    if (narrow) {
+      uint32_t rest = uint32_t(linear);
+      for (int d = nd - 1; d >= 0; --d) {
+        const uint32_t q = div[d].quotient(rest);
+        const int64_t i = int64_t(rest - q * div[d].divisor);
+        rest = q;
+#pragma unroll
+        for (int k = 0; k < N; ++k) off[k] += i * strides[k][d];
+      }
+      return;
+    }
     for (int d = nd - 1; d >= 0; --d) {
       const int64_t i = linear % shape[d];
       linear /= shape[d];
@@ -72,6 +100,7 @@ StridedIndexer<N> make_indexer(const Shape& shape, const std::array<const Shape*
     nd = 1;
   }
   ix.nd = nd;
+  ix.prepare_division();
   return ix;
 }
 
@@ -80,14 +109,27 @@ StridedIndexer<N> make_indexer(const Shape& shape, const std::array<const Shape*
 template <int N>
 struct RowIndexer {
   int nd = 0;
+  bool narrow = false;  // rows < 2^31: the row's coordinates through div[]
   int64_t rows = 1, len = 1;
   int64_t step[N];
   int64_t outer_shape[kMaxDims];
   int64_t outer_strides[N][kMaxDims];
+  IntDivider div[kMaxDims];
 
   __device__ __forceinline__ void offsets(int64_t r, int64_t (&off)[N]) const {
 #pragma unroll
     for (int k = 0; k < N; ++k) off[k] = 0;
+    if (narrow) {
+      uint32_t rest = uint32_t(r);
+      for (int d = nd - 1; d >= 0; --d) {
+        const uint32_t q = div[d].quotient(rest);
+        const int64_t i = int64_t(rest - q * div[d].divisor);
+        rest = q;
+#pragma unroll
+        for (int k = 0; k < N; ++k) off[k] += i * outer_strides[k][d];
+      }
+      return;
+    }
     for (int d = nd - 1; d >= 0; --d) {
       const int64_t i = r % outer_shape[d];
       r /= outer_shape[d];
@@ -111,6 +153,9 @@ RowIndexer<N> make_row_indexer(const Shape& shape, int64_t dim, const std::array
     p.rows *= shape[d];
     ++p.nd;
   }
+  p.narrow = p.rows < kNarrowIndexLimit;
+  if (p.narrow)
+    for (int d = 0; d < p.nd; ++d) p.div[d] = IntDivider(uint64_t(p.outer_shape[d] < 1 ? 1 : p.outer_shape[d]));
   return p;
 }
 
@@ -141,13 +186,19 @@ __global__ void strided_kernel(StridedIndexer<N> ix, int64_t n, F f) {
   }
 }
 
+// The same over an indexer the caller has built (and possibly reshaped, as the copies' wide words do).
+template <int N, typename F>
+void launch_indexed(const StridedIndexer<N>& ix, int64_t n, const char* op, F f) {
+  if (n == 0) return;
+  strided_kernel<N><<<grid_for(n), kThreads>>>(ix, n, f);
+  check_launch(op);
+}
+
 template <int N, typename F>
 void launch_strided(const Shape& shape, const std::array<const Shape*, N>& strides, const char* op, F f) {
   const int64_t n = shape_numel(shape);
   if (n == 0) return;
-  const StridedIndexer<N> ix = make_indexer<N>(shape, strides, op);
-  strided_kernel<N><<<grid_for(n), kThreads>>>(ix, n, f);
-  check_launch(op);
+  launch_indexed<N>(make_indexer<N>(shape, strides, op), n, op, f);
 }
 
 // Sum of one value per thread over the block, in a fixed tree order (deterministic: the same

@@ -12,6 +12,8 @@
 //    out of every 32-byte sector. Instead blocks of 32 outputs x 8 row lanes sum fixed chunks of
 //    kChunkRows reduced elements into a double partial per (chunk, output), and a second pass adds
 //    the chunks in order.
+#include <cuda_bf16.h>
+
 #include <cfloat>
 
 #include "kernels/cuda/launch.cuh"
@@ -97,12 +99,15 @@ __global__ void reduce_per_block(StridedIndexer<2> kept, StridedIndexer<1> red, 
 
 // Column strips, pass 1. Block (bx, by) owns outputs o = bx * 32 + tx and reduced elements
 // [by * kChunkRows, (by + 1) * kChunkRows); lane ty takes every 8th of them in order, then a fixed
-// tree over the 8 lanes writes partial[by * n_out + o] (double). Same arguments as reduce_per_thread.
+// tree over the 8 lanes writes partial[by * n_out + o] (double). Same arguments as reduce_per_thread;
+// cast_out, when not null, receives every element read, rounded to bf16, at its offset in x (x is
+// then contiguous: cast_bf16_with_column_sums).
 constexpr int kStripOutputs = 32, kStripLanes = 8;
 constexpr int64_t kChunkRows = 1024;
 
 template <typename T>
-__global__ void sum_column_strips(StridedIndexer<2> kept, StridedIndexer<1> red, int64_t n_out, int64_t n_red, const T* x, double* partial) {
+__global__ void sum_column_strips(StridedIndexer<2> kept, StridedIndexer<1> red, int64_t n_out, int64_t n_red, const T* x, double* partial,
+                                  __nv_bfloat16* cast_out = nullptr) {
   __shared__ double scratch[kStripLanes][kStripOutputs];
   const int tx = threadIdx.x, ty = threadIdx.y;
   const int64_t o = int64_t(blockIdx.x) * kStripOutputs + tx;
@@ -114,7 +119,9 @@ __global__ void sum_column_strips(StridedIndexer<2> kept, StridedIndexer<1> red,
     for (int64_t j = begin + ty; j < end; j += kStripLanes) {
       int64_t ro[1];
       red.offsets(j, ro);
-      acc += double(x[ko[0] + ro[0]]);
+      const T v = x[ko[0] + ro[0]];
+      acc += double(v);
+      if (cast_out) cast_out[ko[0] + ro[0]] = __float2bfloat16_rn(float(v));
     }
   }
   scratch[ty][tx] = acc;
@@ -124,6 +131,12 @@ __global__ void sum_column_strips(StridedIndexer<2> kept, StridedIndexer<1> red,
     __syncthreads();
   }
   if (ty == 0 && o < n_out) partial[int64_t(blockIdx.y) * n_out + o] = scratch[0][tx];
+}
+
+// The shapes reduce() sums by column strips: the reduced dims outer (not x's fastest), long enough
+// to split, and too few outputs for a thread each to fill the GPU.
+bool column_strips_apply(bool fastest_reduced, int64_t n_red, int64_t n_out) {
+  return !fastest_reduced && n_red >= 256 && n_out < 65536 && (n_red + kChunkRows - 1) / kChunkRows <= 65535;
 }
 
 // Column strips, pass 2: out[o] = sum over chunks c = 0, 1, ... of partial[c * n_out + o].
@@ -216,7 +229,7 @@ void reduce(ReduceOp op, const Tensor& x, const std::vector<int64_t>& dims, cons
   // below that a long sum over outer dims is split over rows (strips). A bias gradient of the ViT's
   // fc1 (4096 outputs over 1878 rows) took ~1 ms as 4096 serial walks, 16 blocks on 132 SMs.
   const int64_t chunks = (n_red + kChunkRows - 1) / kChunkRows;
-  const bool strips = op == ReduceOp::sum && !fastest_reduced && n_red >= 256 && n_out < 65536 && chunks <= 65535;
+  const bool strips = op == ReduceOp::sum && column_strips_apply(fastest_reduced, n_red, n_out);
   const bool per_thread = !strips && (n_red <= 32 || (!fastest_reduced && n_out >= 4096));
   VIGT_CUDA_DISPATCH_FLOATING(x.dtype(), "reduce", [&] {
     const scalar_t* xp = x.data<scalar_t>();
@@ -237,6 +250,32 @@ void reduce(ReduceOp op, const Tensor& x, const std::vector<int64_t>& dims, cons
       detail::check_launch("reduce_per_block");
     }
   });
+}
+
+bool cast_bf16_with_column_sums(const Tensor& g, const Tensor& g_bf16, const Tensor& sums) {
+  detail::require_cuda("cast_bf16_with_column_sums", {&g, &g_bf16, &sums});
+  if (g.dim() != 2 || g.dtype() != DType::f32 || g_bf16.dtype() != DType::bf16 || sums.dtype() != DType::f32 || g_bf16.shape() != g.shape() ||
+      sums.shape() != Shape{g.size(1)} || !g.is_contiguous() || !g_bf16.is_contiguous() || !sums.is_contiguous())
+    throw std::invalid_argument("kernels/cuda/reduce.cu: cast_bf16_with_column_sums: g " + shape_str(g.shape()) + " " + dtype_name(g.dtype()) +
+                                ", g_bf16 " + shape_str(g_bf16.shape()) + " " + dtype_name(g_bf16.dtype()) + ", sums " + shape_str(sums.shape()) + " " +
+                                dtype_name(sums.dtype()) + ": expected contiguous f32 [M, N], bf16 [M, N] and f32 [N]");
+  const int64_t m = g.size(0), n = g.size(1);
+  // reduce(sum, g, {0}) sees kept dim 1 (stride 1, the fastest unless N = 1) and reduced dim 0.
+  const bool fastest_reduced = n == 1 && m > 1;
+  if (!column_strips_apply(fastest_reduced, m, n)) return false;
+  // The indexers reduce() builds for this reduction (kept: g's and the [1, N] output's strides).
+  const Shape kept_shape{n}, kept_x{1}, kept_out{1}, red_shape{m}, red_x{n};
+  const auto kept = detail::make_indexer<2>(kept_shape, {&kept_x, &kept_out}, "cast_bf16_with_column_sums");
+  const auto red = detail::make_indexer<1>(red_shape, {&red_x}, "cast_bf16_with_column_sums");
+  const int64_t chunks = (m + kChunkRows - 1) / kChunkRows;
+  Tensor partial = empty({chunks, n}, DType::f64, Device::cuda);
+  const dim3 grid(unsigned((n + kStripOutputs - 1) / kStripOutputs), unsigned(chunks));
+  sum_column_strips<float><<<grid, dim3(kStripOutputs, kStripLanes)>>>(kept, red, n, m, g.data<float>(), partial.data<double>(),
+                                                                        static_cast<__nv_bfloat16*>(g_bf16.raw_data()));
+  detail::check_launch("sum_column_strips (with the bf16 cast)");
+  sum_chunk_partials<float><<<detail::grid_for(n), kBlock>>>(kept, n, chunks, partial.data<double>(), sums.data<float>());
+  detail::check_launch("sum_chunk_partials");
+  return true;
 }
 
 double sum_of_squares(const Tensor& x) { return sum_of_squares(std::vector<Tensor>{x}); }

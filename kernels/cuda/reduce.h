@@ -17,6 +17,14 @@ using cpu::ReduceOp;
 // alone, so the same inputs give the same bits on every run. No atomics.
 void reduce(ReduceOp op, const Tensor& x, const std::vector<int64_t>& dims, const Tensor& out);
 
+// Under BF16 autocast a Linear's backward needs g [M, N] twice: cast to bf16 for the dx / dw products,
+// and summed over rows for the bias gradient. One pass does both: g_bf16 = g rounded to nearest even,
+// sums[n] = sum over m of g[m, n] - the same bits as reduce(sum, g, {0}), because it is the same
+// column-strip split and order (reduce's long-column path). g: contiguous f32 [M, N]; g_bf16:
+// contiguous bf16 [M, N]; sums: contiguous f32 [N]. Returns false, writing nothing, for shapes the
+// column-strip path would not take (then cast and reduce separately).
+bool cast_bf16_with_column_sums(const Tensor& g, const Tensor& g_bf16, const Tensor& sums);
+
 // sum of x^2 over every element of the cuda tensor x, accumulated in double in a fixed order
 // (gradient norms). Synchronises: the result comes back to the host.
 double sum_of_squares(const Tensor& x);

@@ -5,12 +5,14 @@
 // Every resize here is separable and linear: out[n, c] = Ay x[n, c] Ax^T with one [out, in] matrix
 // per axis. The matrices are built once per (mode, axis, dtype) by running the CPU kernel on
 // identity planes - so they hold exactly the CPU's weights, clamped taps already summed, with no
-// second copy of the index rules - and cached on the device (the position-embedding interpolation
-// runs at the same sizes every step: after the first call it is two GEMMs). The backward is the
-// adjoint, grad_x = Ay^T grad_out Ax: a gather formulation, deterministic, no atomics.
-// Cost: a dense matrix spends in x out multiply-adds per row where a tap kernel spends 2 or 4: fine
-// for the embedding grids and feature maps of this model (a few ms at most), not for large images.
-// A NaN or inf in a plane spreads to every output of its rows (0 * inf), unlike the tap kernel.
+// second copy of the index rules - and kept on the device as bands: each row's nonzero run (2
+// weights a row for bilinear, 4 for bicubic, more for antialiased downscaling). A resize is then two
+// memory-bound passes, W then H, each output the sum of its row's band in order. The backward is the
+// adjoint, grad_x = Ay^T grad_out Ax, with the bands of the transposed matrices: a gather,
+// deterministic, no atomics. (Until session 18 the matrices were applied as two dense batched GEMMs:
+// in x out multiply-adds a row where a band spends 2-4, 2.7 ms of the paper forward's kernel time;
+// and a NaN spread to its whole rows through 0 * NaN. A band reads only its taps, so a NaN reaches
+// the outputs whose taps include it, as on the CPU.)
 #include "kernels/cpu/resize.h"
 #include "tensor/tensor.h"
 

@@ -18,7 +18,7 @@ if [ "${1:-}" = stage ]; then
   D=.devattn
   mkdir -p $D/bin $D/lib
   cp $B/tests/cuda/test_cuda_attention $B/tests/ops/test_ops $B/tests/cuda/test_cuda $B/tests/cuda/test_cuda_ops \
-     $B/tests/cuda/test_cuda_model $B/tests/cuda/test_cuda_gemm $B/tests/cuda/test_cuda_autocast $B/bench/bench_cuda_attention $B/bench/bench_cuda_model $B/bench/bench_cuda_gemm $B/bin/vigt-train $B/bin/vigt-infer $B/bin/vigt-eval $D/bin/ && strip $D/bin/*
+     $B/tests/cuda/test_cuda_model $B/tests/cuda/test_cuda_gemm $B/tests/cuda/test_cuda_autocast $B/bench/bench_cuda_attention $B/bench/bench_cuda_model $B/bench/bench_cuda_gemm $B/bench/bench_cuda_memory $B/bin/vigt-train $B/bin/vigt-infer $B/bin/vigt-eval $D/bin/ && strip $D/bin/*
   for l in $(ldd $D/bin/* | awk '/=>/ {print $3}' | sort -u | grep -v -e libcublas -e libcuda.so); do cp -L "$l" $D/lib/; done
   cp -L /lib64/ld-linux-x86-64.so.2 $D/lib/
   # The NCCL data-parallel path (stage `nccl`): a vigt-train of a build configured with -DVIGT_NCCL=ON,
@@ -44,7 +44,7 @@ cub=$(find / -name libcublas.so.13 -not -path '/proc/*' 2>/dev/null | head -1)
 LP=$PWD/lib:$(dirname "${cub:-/nonexistent/x}"):${LD_LIBRARY_PATH:-}:/usr/local/nvidia/lib64:/usr/lib/x86_64-linux-gnu
 run=(./lib/ld-linux-x86-64.so.2 --library-path "$LP")  # an array: timeout cannot run a shell function
 nvidia-smi -L
-S=${STAGES:-tests model bench gbench mbench mprof torch san}  # also: gtest (test_cuda_gemm alone), autocast
+S=${STAGES:-tests model bench gbench membench mbench mprof torch san}  # also: gtest (test_cuda_gemm alone), autocast
 summ() { grep -E "^\[doctest\] (test cases|assertions)" "$1"; grep -E "ERROR|FAILED" "$1" | cut -c1-300 | awk '!seen[substr($0,1,100)]++' | head -"${2:-30}"; }
 if [[ " $S " == *" tests "* ]]; then
   timeout "${T1:-150}" "${run[@]}" bin/test_cuda_attention > "$OUT/attn.log" 2>&1; echo "test_cuda_attention rc=$?"; summ "$OUT/attn.log" 40
@@ -127,6 +127,11 @@ if [[ " $S " == *" mbench "* ]]; then
   VIGT_CONFIGS_DIR=$ROOT/configs timeout "${T11:-240}" "${run[@]}" bin/bench_cuda_model --benchmark_out="$OUT/bench_model.json" --benchmark_out_format=json \
     > "$OUT/bench_model.log" 2>&1; echo "bench_cuda_model rc=$?"
   grep -E "^(paper|tiny|cpu)/|ERROR" "$OUT/bench_model.log" | sed 's/ \+/ /g' | cut -c1-160
+fi
+if [[ " $S " == *" membench "* ]]; then  # copies, casts and resizes against cudaMemcpy in the same run
+  timeout "${T18:-90}" "${run[@]}" bin/bench_cuda_memory --benchmark_repetitions="${REPS:-3}" --benchmark_report_aggregates_only=true \
+    > "$OUT/bench_memory.log" 2>&1; echo "bench_cuda_memory rc=$?"
+  grep -E "_median|ERROR" "$OUT/bench_memory.log" | sed 's/ \+/ /g' | cut -c1-170
 fi
 if [[ " $S " == *" gbench "* ]]; then  # bench_cuda_gemm (cuBLAS in the same run); GBENCH_FILTER picks cases
   timeout "${T14:-200}" "${run[@]}" bin/bench_cuda_gemm --benchmark_filter="${GBENCH_FILTER:-.}" --benchmark_repetitions="${REPS:-3}" \

@@ -15,6 +15,7 @@
 
 #include "autograd/ops/ops.h"
 #include "cuda/have_gpu.h"
+#include "kernels/cuda/reduce.h"
 #include "cuda/rel_l2.h"
 #include "tensor/random.h"
 #include "tensor/view.h"
@@ -77,14 +78,44 @@ TEST_CASE("cuda/autocast: linear under BF16 autocast is f32 accumulation of BF16
   // 3-D x (rows merged into M), in = 96 (wgmma-aligned) and in = 36 (a fallback kernel's shape).
   check_autocast("linear 96", [](const Tensor& x, const Tensor& w, const Tensor& b) { return linear(x, w, b); }, {2, 37, 96}, {80, 96}, 80);
   check_autocast("linear 36", [](const Tensor& x, const Tensor& w, const Tensor& b) { return linear(x, w, b); }, {2, 37, 36}, {20, 36}, 20);
+  // 1200 rows: the backward's cast and bias gradient in one pass (kernels/cuda/reduce.h).
+  check_autocast("linear 96, 1200 rows", [](const Tensor& x, const Tensor& w, const Tensor& b) { return linear(x, w, b); }, {4, 300, 96}, {80, 96}, 80);
+}
+
+TEST_CASE("cuda/autocast: the fused bf16 cast + column sums give the separate cast's and sum's bits") {
+  if (!test::have_gpu()) return;
+  Generator gen(9);
+  // Chunks of 1024 rows: one ragged chunk, many chunks, the decoder's 32 columns, the ViT's 4096; and
+  // shapes the column-strip path does not take (too few rows, too many columns, one column).
+  for (const Shape& shape : {Shape{300, 32}, Shape{150001, 32}, Shape{1878, 4096}, Shape{2048, 70}}) {
+    CAPTURE(shape_str(shape));
+    const Tensor g = to_device(normal(shape, 0, 2, DType::f32, gen), Device::cuda);
+    Tensor gb = empty(shape, DType::bf16, Device::cuda), sums = empty({shape[1]}, DType::f32, Device::cuda);
+    REQUIRE(cuda::cast_bf16_with_column_sums(g, gb, sums));
+    CHECK(to_vector(gb) == to_vector(cast(g, DType::bf16)));
+    CHECK(to_vector(sums) == to_vector(sum(g, {0})));
+  }
+  for (const Shape& shape : {Shape{255, 32}, Shape{300, 65536}, Shape{5000, 1}}) {
+    CAPTURE(shape_str(shape));
+    const Tensor g = zeros(shape, DType::f32, Device::cuda);
+    CHECK_FALSE(cuda::cast_bf16_with_column_sums(g, empty(shape, DType::bf16, Device::cuda), empty({shape[1]}, DType::f32, Device::cuda)));
+  }
+  const Tensor g = zeros({300, 8}, DType::f32, Device::cuda);
+  CHECK_THROWS_WITH_AS(cuda::cast_bf16_with_column_sums(g, empty({300, 8}, DType::f32, Device::cuda), empty({8}, DType::f32, Device::cuda)),
+                       doctest::Contains("expected contiguous f32 [M, N], bf16 [M, N] and f32 [N]"), std::invalid_argument);
 }
 
 TEST_CASE("cuda/autocast: conv2d and conv_transpose2d under BF16 autocast match the BF16 definition") {
   if (!test::have_gpu()) return;
+  // C % 8 == 0 takes the channels-last columns (kernels/cuda/conv.cu), C = 3 the f32-NCHW im2col.
   check_autocast("conv2d 3x3", [](const Tensor& x, const Tensor& w, const Tensor& b) { return conv2d(x, w, b, {1, 1}, {1, 1}); }, {2, 48, 24, 20},
                  {32, 48, 3, 3}, 32);
   check_autocast("conv2d 3x3 stride 2", [](const Tensor& x, const Tensor& w, const Tensor& b) { return conv2d(x, w, b, {2, 2}, {1, 1}); },
-                 {2, 16, 24, 20}, {24, 16, 3, 3}, 24);
+                 {2, 16, 25, 19}, {24, 16, 3, 3}, 24);
+  check_autocast("conv2d 5x3 pad (2, 0)", [](const Tensor& x, const Tensor& w, const Tensor& b) { return conv2d(x, w, b, {1, 1}, {2, 0}); },
+                 {3, 8, 9, 11}, {16, 8, 5, 3}, 16);
+  check_autocast("conv2d 3x3, 3 channels", [](const Tensor& x, const Tensor& w, const Tensor& b) { return conv2d(x, w, b, {1, 1}, {1, 1}); },
+                 {2, 3, 14, 15}, {16, 3, 3, 3}, 16);
   check_autocast("conv2d 1x1", [](const Tensor& x, const Tensor& w, const Tensor& b) { return conv2d(x, w, b); }, {2, 40, 12, 10}, {64, 40, 1, 1}, 64);
   check_autocast("conv_transpose2d k = s = 2",
                  [](const Tensor& x, const Tensor& w, const Tensor& b) { return conv_transpose2d(x, w, b, {2, 2}, {0, 0}); }, {2, 48, 12, 10},

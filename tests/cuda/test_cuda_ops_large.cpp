@@ -96,9 +96,43 @@ TEST_CASE("cuda/large products, convolutions, resizes and losses agree with the 
       make("bicubic 37x37 -> 64x64 (pos-embed)", {InputSpec{{1, 96, 37, 37}}}, [](In in) { return interpolate_bicubic(in[0], {64, 64}, false); }, 1e-5, 1e-5),
       make("bilinear x2 align_corners", {InputSpec{{2, 8, 45, 31}}}, [](In in) { return interpolate_bilinear_scale(in[0], {2.0, 2.0}, true); }, 1e-5, 1e-5),
       make("antialias 90x160 -> 37x64", {InputSpec{{1, 3, 90, 160}}}, [](In in) { return interpolate_bilinear_antialias(in[0], {37, 64}); }, 1e-5, 1e-5),
+      // The DPT's upsampling (wide bands in the backward: each input fed ~16 outputs) and a bilinear
+      // downscale without antialias, where some inputs feed no output (empty bands of A^T).
+      make("bilinear 64x64 -> 512x512 (DPT)", {InputSpec{{1, 3, 64, 64}}}, [](In in) { return interpolate_bilinear(in[0], {512, 512}, false); }, 1e-5, 1e-5),
+      make("bilinear 100x90 -> 23x17 (empty bands)", {InputSpec{{2, 5, 100, 90}}}, [](In in) { return interpolate_bilinear(in[0], {23, 17}, false); }, 1e-5, 1e-5),
+      make("bicubic of a strided view", {InputSpec{{2, 6, 30, 40}, -1, 1, true}}, [](In in) { return interpolate_bicubic(narrow(in[0], 3, 5, 30), {45, 61}, true); }, 1e-5, 1e-5),
       make("bce mean [300000]", {InputSpec{{300000}, -6, 6}, InputSpec{{300000}, 0, 1, false}},
            [](In in) { return binary_cross_entropy_with_logits(in[0], in[1], Reduction::mean); }, 1e-6, 1e-7),
   });
+}
+
+// A resize reads only each output's taps (kernels/cuda/resize.h): a NaN input reaches some outputs, and
+// only outputs the CPU's taps also reach; every other output is finite and the CPU's value.
+TEST_CASE("cuda/a NaN in a resize's input stays among the outputs whose taps read it") {
+  if (!have_gpu()) return;
+  Generator gen(3);
+  Tensor h = uniform({1, 2, 40, 50}, -1, 1, DType::f32, gen);
+  h.data<float>()[1 * 40 * 50 + 17 * 50 + 23] = std::nanf("");
+  const Tensor d = to_device(h, Device::cuda);
+  const std::vector<std::pair<Tensor, Tensor>> outs = {
+      {interpolate_bilinear(h, {80, 100}, false), interpolate_bilinear(d, {80, 100}, false)},
+      {interpolate_bicubic(h, {64, 64}, false), interpolate_bicubic(d, {64, 64}, false)},
+      {interpolate_bilinear_antialias(h, {15, 20}), interpolate_bilinear_antialias(d, {15, 20})}};
+  for (size_t k = 0; k < outs.size(); ++k) {
+    CAPTURE(k);
+    const std::vector<double> cpu = to_vector(outs[k].first), gpu = to_vector(outs[k].second);
+    REQUIRE(cpu.size() == gpu.size());
+    int64_t gpu_nan = 0, outside = 0, differ = 0;
+    for (size_t i = 0; i < cpu.size(); ++i) {
+      gpu_nan += std::isnan(gpu[i]);
+      outside += std::isnan(gpu[i]) && !std::isnan(cpu[i]);
+      differ += !std::isnan(cpu[i]) && !(std::abs(gpu[i] - cpu[i]) <= 1e-5 + 1e-5 * std::abs(cpu[i]));
+    }
+    CHECK(gpu_nan > 0);
+    CHECK(gpu_nan < int64_t(cpu.size()) / 20);  // local: a few rows' worth of taps, not whole rows of both planes
+    CHECK(outside == 0);
+    CHECK(differ == 0);
+  }
 }
 
 TEST_CASE("cuda/scatters with many duplicate targets agree with the CPU") {

@@ -25,8 +25,9 @@ Tensor on_gpu(const Tensor& t) { return to_device(t, Device::cuda); }
 
 }  // namespace
 
-TEST_CASE("cuda/strided copies, casts and fills match the CPU bit for bit") {
-  if (!have_gpu()) return;
+namespace {
+
+void check_strided_copies() {
   Generator gen(7);
   const Tensor host = normal({6, 5, 4}, 0, 3, DType::f32, gen);
   const Tensor dev = on_gpu(host);
@@ -64,6 +65,68 @@ TEST_CASE("cuda/strided copies, casts and fills match the CPU bit for bit") {
   fill(d, -1.0 / 3.0);
   fill(h, -1.0 / 3.0);
   CHECK(to_vector(d) == to_vector(h));
+}
+
+}  // namespace
+
+TEST_CASE("cuda/strided copies, casts and fills match the CPU bit for bit") {
+  if (!have_gpu()) return;
+  check_strided_copies();
+}
+
+// The copies' two own kernels (kernels/cuda/copy.cu): runs moved as 16-, 8- or 4-byte words, and
+// tiled transposes. Each layout below is chosen to take one branch of the planning (word width, a
+// pointer or stride that forbids the wider word, broadcast rows, ragged tiles, more batch entries than
+// grid.z), and every result must be the CPU's copy bit for bit; the destination's untouched elements
+// (the other half of a concat) must stay as they were.
+TEST_CASE("cuda/wide-word and tiled-transpose copies match the CPU bit for bit") {
+  if (!have_gpu()) return;
+  Generator gen(11);
+  auto both = [](const Tensor& host_dst, const Tensor& dev_dst) { CHECK(to_vector(dev_dst) == to_vector(host_dst)); };
+  SUBCASE("runs contiguous on both sides: concat halves, any word width, misaligned starts, broadcast rows") {
+    for (DType t : {DType::f32, DType::bf16, DType::u8, DType::i64}) {
+      for (int64_t c : {256, 6, 7, 12, 1}) {
+        for (int64_t start : {0, 1}) {
+          CAPTURE(dtype_name(t));
+          CAPTURE(c);
+          CAPTURE(start);
+          const Tensor src = cast(uniform({37, c}, 0, 100, DType::f32, gen), t);
+          const Tensor row = cast(uniform({1, c}, 0, 100, DType::f32, gen), t);
+          Tensor h = cast(uniform({37, 2 * c + 1}, 0, 100, DType::f32, gen), t);
+          Tensor d = on_gpu(h);
+          copy_into(view::narrow(h, 1, start, c), src);
+          copy_into(view::narrow(d, 1, start, c), on_gpu(src));
+          copy_into(view::narrow(h, 1, start + c, c), view::expand(row, {37, c}));
+          copy_into(view::narrow(d, 1, start + c, c), view::expand(on_gpu(row), {37, c}));
+          both(h, d);
+          both(contiguous_copy(view::narrow(h, 1, start, c)), contiguous_copy(view::narrow(d, 1, start, c)));
+        }
+      }
+    }
+  }
+  SUBCASE("transposes: NCHW -> channels-last and back, ragged tiles, every element width, with the bf16 cast") {
+    for (DType t : {DType::f32, DType::bf16, DType::u8, DType::i64}) {
+      for (const Shape& shape : {Shape{2, 64, 17, 19}, Shape{1, 33, 47, 1}, Shape{3, 16, 4, 4}, Shape{1, 300, 16, 32}}) {
+        CAPTURE(dtype_name(t));
+        CAPTURE(shape_str(shape));
+        const Tensor h = cast(uniform(shape, 0, 100, DType::f32, gen), t);
+        const Tensor d = on_gpu(h);
+        both(contiguous_copy(view::permute(h, {0, 2, 3, 1})), contiguous_copy(view::permute(d, {0, 2, 3, 1})));
+        both(contiguous_copy(view::permute(h, {0, 3, 1, 2})), contiguous_copy(view::permute(d, {0, 3, 1, 2})));
+        both(contiguous_copy(view::permute(h, {1, 0, 3, 2})), contiguous_copy(view::permute(d, {1, 0, 3, 2})));
+        // Into a strided destination: a channels-last buffer seen as NCHW.
+        Tensor hd = zeros({shape[0], shape[2], shape[3], shape[1]}, t), dd = on_gpu(hd);
+        copy_into(view::permute(hd, {0, 3, 1, 2}), h);
+        copy_into(view::permute(dd, {0, 3, 1, 2}), d);
+        both(hd, dd);
+      }
+    }
+    const Tensor h = normal({2, 48, 20, 24}, 0, 3, DType::f32, gen), d = on_gpu(h);
+    both(cast(view::permute(h, {0, 2, 3, 1}), DType::bf16), cast(view::permute(d, {0, 2, 3, 1}), DType::bf16));
+    // More batch entries than one grid's z: the kernel's batch loop.
+    const Tensor hb = uniform({70000, 16, 16}, -1, 1, DType::f32, gen), db = on_gpu(hb);
+    both(contiguous_copy(view::permute(hb, {0, 2, 1})), contiguous_copy(view::permute(db, {0, 2, 1})));
+  }
 }
 
 TEST_CASE("cuda/autograd accumulates gradients on the device") {

@@ -61,6 +61,7 @@ void axpby(double, const Tensor&, double, const Tensor&, const Tensor&) { no_cud
 void divide_(const Tensor&, double) { no_cuda("divide_"); }
 
 void reduce(ReduceOp, const Tensor&, const std::vector<int64_t>&, const Tensor&) { no_cuda("reduce"); }
+bool cast_bf16_with_column_sums(const Tensor&, const Tensor&, const Tensor&) { no_cuda("cast_bf16_with_column_sums"); }
 double sum_of_squares(const Tensor&) { no_cuda("sum_of_squares"); }
 double sum_of_squares(const std::vector<Tensor>&) { no_cuda("sum_of_squares"); }
 
