@@ -19,6 +19,7 @@
 #include <cstring>
 #include <map>
 #include <random>
+#include <stdexcept>
 #include <string>
 #include <vector>
 
@@ -32,7 +33,9 @@ using vigt::cuda::GemmParams;
 using vigt::cuda::GemmVariant;
 
 constexpr int kSets = 4, kInner = 10, kWarmup = 5;
-constexpr size_t kPoolElems = size_t(48) << 20;  // random values the operand sets are cut from
+// Random values the operand sets are cut from: more than the largest set (the decoder's 300K x 512
+// operand, 154M elements; a smaller pool made its offsets wrap below zero, an illegal address).
+constexpr size_t kPoolElems = size_t(160) << 20;
 
 uint16_t to_bf16(float f) {
   uint32_t u;
@@ -104,6 +107,7 @@ GemmParams params(const Shape& sh, const std::string& dtype, bool nt, int s, voi
   const size_t a_elems = size_t(sh.m * sh.k), b_elems = size_t(sh.k * sh.n);
   // Disjoint sets: kSets of them together exceed the L2 at the larger shapes.
   const size_t set_elems = (a_elems + b_elems + 1024) / 256 * 256;
+  if (set_elems >= kPoolElems) throw std::invalid_argument("bench_cuda_gemm: operands of " + std::to_string(set_elems) + " elements exceed the pool");
   const size_t a_off = (size_t(s) * set_elems) % (kPoolElems - set_elems);
   const size_t b_off = a_off + a_elems + 256;
   p.m = sh.m, p.n = sh.n, p.k = sh.k;
@@ -127,7 +131,13 @@ void run(benchmark::State& state, GemmVariant v, Shape sh, std::string dtype, bo
   std::vector<void*> cs(kSets + 1, nullptr);
   for (auto& c : cs) VIGT_CUDA_CHECK(cudaMalloc(&c, c_bytes));
   std::vector<GemmParams> ps;
-  for (int s = 0; s < kSets; ++s) ps.push_back(params(sh, dtype, nt, s, cs[size_t(s)]));
+  try {
+    for (int s = 0; s < kSets; ++s) ps.push_back(params(sh, dtype, nt, s, cs[size_t(s)]));
+  } catch (const std::exception& e) {
+    state.SkipWithError(e.what());
+    for (auto c : cs) cudaFree(c);
+    return;
+  }
   if (!vigt::cuda::gemm_supports(ps[0], v)) {
     state.SkipWithError("variant not available on this build/device");
     for (auto c : cs) cudaFree(c);

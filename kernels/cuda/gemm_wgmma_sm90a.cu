@@ -3,10 +3,12 @@
 // reads them straight from shared memory. f32 accumulation in registers; the fused epilogue stages the
 // tile through shared memory for coalesced stores (or, VIGT_WGMMA_STAGED=0, stores from registers).
 //
-// Block tile 128 (M) x BN (N, 128 or 256), K step 64, a ring of 5 (4) stages. 384 threads = 3 warpgroups:
-// warpgroup 0 is the producer (one thread issues the TMA copies), warpgroups 1 and 2 are consumers,
-// each computing 64 rows x BN columns. Per stage: full[s] (TMA bytes landed) and empty[s] (the 8
-// consumer warps are done reading) mbarriers.
+// Block tile 128 (M) x BN (N, 128 or 256), K step 64, a ring of Stages stages. 288 threads: warpgroups 0
+// and 1 are the consumers, each computing 64 rows x BN columns, and warp 8 the producer (one thread
+// issues the TMA copies; a whole producer warpgroup, as first written, held 96 idle threads' registers).
+// Per stage: full[s] (TMA bytes landed) and empty[s] (the 8 consumer warps are done reading) mbarriers.
+// Stages = 3 (128-wide tiles, more tiles than SMs: pick_stages) fits two blocks on an SM (97 KiB of shared
+// memory and 288 x 90 registers each), so one block's prologue and epilogue overlap the other's main loop.
 //
 // Layouts: a K-major operand (A not transposed, B transposed) is one TMA box of 64 K x 128 rows
 // (rows of 128 bytes; BN rows for B); an MN-major operand (A transposed, B not) is boxes of 64 M/N x 64 K, and
@@ -29,15 +31,17 @@
 namespace vigt::cuda::detail {
 namespace {
 
-constexpr int kBm = 128, kBk = 64, kThreads = 384;
+constexpr int kBm = 128, kBk = 64, kConsumerThreads = 256, kThreads = kConsumerThreads + 32;
 constexpr int kATileBytes = kBm * kBk * 2;  // 16 KiB: the A tile of one stage
 // The block's N extent, 128 or 256 (chosen per shape by pick_bn): stage layout and depth follow from it.
-template <int BN>
+template <int BN, int Stages>
 struct Tile {
   static constexpr int b_bytes = BN * kBk * 2;
   static constexpr int stage_bytes = kATileBytes + b_bytes;
-  static constexpr int stages = BN == 128 ? 5 : 4;  // as deep as 227 KiB of shared memory allows
+  static constexpr int stages = Stages;  // 5 (128 wide) and 4 (256 wide): as deep as 227 KiB of shared memory allows
   static constexpr int smem_bytes = stages * stage_bytes + 1024 /* 1024-byte alignment of the swizzle atoms */ + 256;
+  static constexpr int blocks_per_sm = smem_bytes * 2 + 2048 <= 232448 ? 2 : 1;  // 227 KiB a block at most, 1 KiB reserved each
+  static_assert(stages * stage_bytes >= kBm * (BN + 4) * 4, "the staged epilogue reuses the stages");
 };
 
 __device__ __forceinline__ uint32_t smem_u32(const void* p) { return uint32_t(__cvta_generic_to_shared(p)); }
@@ -119,13 +123,13 @@ __device__ __forceinline__ void wgmma_m64n256k16(float (&d)[128], uint64_t desc_
 
 // C = epilogue(op(A) op(B)) for one 128 x BN tile per block. map_a/map_b: 3D tensor maps (innermost the
 // contiguous dimension, then the other matrix dimension, then batch) over A and B, boxes as described
-// at the top. Grid (ceil(n/BN), ceil(m/128), batch), 384 threads, Tile<BN>::smem_bytes dynamic shared memory.
-template <int BN, bool Staged, int TransA, int TransB>
-__global__ void __launch_bounds__(kThreads, 1)
+// at the top. Grid (ceil(n/BN), ceil(m/128), batch), 288 threads, Tile<BN, Stages>::smem_bytes dynamic shared memory.
+template <int BN, int Stages, bool Staged, int TransA, int TransB>
+__global__ void __launch_bounds__(kThreads, Tile<BN, Stages>::blocks_per_sm)
     gemm_wgmma_kernel(const __grid_constant__ CUtensorMap map_a, const __grid_constant__ CUtensorMap map_b, int k,
                       int a_batched, int b_batched, Epilogue e) {
 #if defined(__CUDA_ARCH__) && defined(__CUDA_ARCH_FEAT_SM90_ALL)
-  using T = Tile<BN>;
+  using T = Tile<BN, Stages>;
   constexpr int kStages = T::stages, kStageBytes = T::stage_bytes;
   extern __shared__ __align__(1024) char smem_raw[];
   const uint32_t raw = smem_u32(smem_raw);
@@ -147,8 +151,8 @@ __global__ void __launch_bounds__(kThreads, 1)
   }
   __syncthreads();
 
-  if (wg == 0) {
-    if (tid == 0) {
+  if (tid >= kConsumerThreads) {  // the producer warp
+    if (tid == kConsumerThreads) {
       asm volatile("prefetch.tensormap [%0];\n" ::"l"(reinterpret_cast<uint64_t>(&map_a)) : "memory");
       asm volatile("prefetch.tensormap [%0];\n" ::"l"(reinterpret_cast<uint64_t>(&map_b)) : "memory");
       const int ba = a_batched ? bt : 0, bb = b_batched ? bt : 0;
@@ -175,7 +179,7 @@ __global__ void __launch_bounds__(kThreads, 1)
     return;
   }
 
-  const int c = wg - 1;  // consumer: rows c*64 .. c*64+63 of the tile
+  const int c = wg;  // consumer: rows c*64 .. c*64+63 of the tile
   const int warp = (tid / 32) % 4, lane = tid % 32;
   float d[BN / 2];
 #pragma unroll
@@ -231,7 +235,7 @@ __global__ void __launch_bounds__(kThreads, 1)
     }
     asm volatile("bar.sync 1, 256;\n" ::: "memory");
 #pragma unroll 1
-    for (int idx = tid - 128; idx < kBm * (BN / 2); idx += 256) {
+    for (int idx = tid; idx < kBm * (BN / 2); idx += kConsumerThreads) {
       const int r = idx / (BN / 2), cc = (idx % (BN / 2)) * 2;
       const float2 v = *reinterpret_cast<const float2*>(&stage[r * ld + cc]);
       epilogue_store2(e, bt, m0 + r, n0 + cc, v.x, v.y);
@@ -301,10 +305,10 @@ CUtensorMap make_map(const void* ptr, int64_t inner, int64_t outer, int64_t ld, 
   return map;
 }
 
-template <int BN, bool Staged, int TransA, int TransB>
+template <int BN, int Stages, bool Staged, int TransA, int TransB>
 void launch_typed(const GemmParams& p, cudaStream_t s) {
-  auto kernel = gemm_wgmma_kernel<BN, Staged, TransA, TransB>;
-  constexpr int smem = Tile<BN>::smem_bytes;
+  auto kernel = gemm_wgmma_kernel<BN, Stages, Staged, TransA, TransB>;
+  constexpr int smem = Tile<BN, Stages>::smem_bytes;
   static bool configured = [&] {
     VIGT_CUDA_CHECK(cudaFuncSetAttribute(kernel, cudaFuncAttributeMaxDynamicSharedMemorySize, smem));
     return true;
@@ -325,6 +329,7 @@ struct DeviceInfo {
   int sms = 132;
   int forced_bn = 0;    // VIGT_WGMMA_BN=128|256 pins the tile width (for benchmarking the choice)
   bool staged = true;   // VIGT_WGMMA_STAGED=0: the unrolled per-pair epilogue for 128-wide tiles (the first version)
+  int forced_stages = 0;  // VIGT_WGMMA_STAGES=3|5 pins the ring depth of 128-wide staged tiles (see pick_stages)
 };
 const DeviceInfo& device_info() {
   static const DeviceInfo info = [] {
@@ -339,6 +344,7 @@ const DeviceInfo& device_info() {
     d.is90 = major == 9 && minor == 0;
     if (const char* env = std::getenv("VIGT_WGMMA_BN")) d.forced_bn = std::atoi(env);
     if (const char* env = std::getenv("VIGT_WGMMA_STAGED")) d.staged = std::atoi(env) != 0;
+    if (const char* env = std::getenv("VIGT_WGMMA_STAGES")) d.forced_stages = std::atoi(env);
     return d;
   }();
   return info;
@@ -353,14 +359,14 @@ int pick_bn(const GemmParams& p) {
   return d.forced_bn == 256 ? 256 : 128;
 }
 
-template <int BN, bool Staged>
+template <int BN, int Stages, bool Staged>
 void launch_bn(const GemmParams& p, cudaStream_t s) {
   const int layout = (p.trans_a ? 2 : 0) + (p.trans_b ? 1 : 0);
   switch (layout) {
-    case 0: launch_typed<BN, Staged, 0, 0>(p, s); break;
-    case 1: launch_typed<BN, Staged, 0, 1>(p, s); break;
-    case 2: launch_typed<BN, Staged, 1, 0>(p, s); break;
-    default: launch_typed<BN, Staged, 1, 1>(p, s); break;
+    case 0: launch_typed<BN, Stages, Staged, 0, 0>(p, s); break;
+    case 1: launch_typed<BN, Stages, Staged, 0, 1>(p, s); break;
+    case 2: launch_typed<BN, Stages, Staged, 1, 0>(p, s); break;
+    default: launch_typed<BN, Stages, Staged, 1, 1>(p, s); break;
   }
 }
 
@@ -377,13 +383,27 @@ bool wgmma_supported(const GemmParams& p) {
 #endif
 }
 
+// 128-wide tiles: 5 stages and one block an SM, or 3 stages and two. Two blocks hide one's prologue and
+// epilogue behind the other's main loop, which pays when there are more tiles than SMs (measured on an
+// H100, bench/NOTES.md session 18: 1878x4096x1024 54.5 -> 42.9 us, the decoder's 300K x 32 x 32
+// 135 -> 76 us); with one wave or less (1878x1024x4096: 120 tiles) the second block has nothing to do
+// and the shallower ring costs (32.4 -> 42.6 us), so those keep 5.
+int pick_stages(const GemmParams& p) {
+  const DeviceInfo& d = device_info();
+  if (d.forced_stages == 3 || d.forced_stages == 5) return d.forced_stages;
+  const int64_t tiles = ((p.m + kBm - 1) / kBm) * ((p.n + 127) / 128) * std::max<int64_t>(p.batch, 1);
+  return tiles > d.sms ? 3 : 5;
+}
+
 void launch_wgmma(const GemmParams& p, cudaStream_t s) {
   if (pick_bn(p) == 256)
-    launch_bn<256, true>(p, s);
-  else if (device_info().staged)
-    launch_bn<128, true>(p, s);
+    launch_bn<256, 4, true>(p, s);
+  else if (!device_info().staged)
+    launch_bn<128, 5, false>(p, s);
+  else if (pick_stages(p) == 3)
+    launch_bn<128, 3, true>(p, s);
   else
-    launch_bn<128, false>(p, s);
+    launch_bn<128, 5, true>(p, s);
 }
 
 }  // namespace vigt::cuda::detail
