@@ -186,8 +186,7 @@ struct LinearBackward final : Node {
     const Tensor g2 = as_2d(g[0]);  // [M, out], grad_dtype
     Tensor g2p = g2;  // the products' operand (BF16 under autocast)
     Tensor gb;
-    if (wv.dtype() != g2.dtype() && b_needs && g2.device() == Device::cuda && g2.dtype() == DType::f32 && wv.dtype() == DType::bf16 &&
-        g2.is_contiguous()) {
+    if (b_needs && g2.device() == Device::cuda && g2.dtype() == DType::f32 && wv.dtype() == DType::bf16 && g2.is_contiguous()) {
       // One pass over g for the cast and the bias gradient (the same bits as the separate sum).
       profile::ProfileScope part("linear_backward/cast_and_db");
       Tensor cast_g = empty(g2.shape(), DType::bf16, Device::cuda), sums = empty({g2.shape()[1]}, DType::f32, Device::cuda);

@@ -25,9 +25,8 @@ Tensor on_gpu(const Tensor& t) { return to_device(t, Device::cuda); }
 
 }  // namespace
 
-namespace {
-
-void check_strided_copies() {
+TEST_CASE("cuda/strided copies, casts and fills match the CPU bit for bit") {
+  if (!have_gpu()) return;
   Generator gen(7);
   const Tensor host = normal({6, 5, 4}, 0, 3, DType::f32, gen);
   const Tensor dev = on_gpu(host);
@@ -65,13 +64,6 @@ void check_strided_copies() {
   fill(d, -1.0 / 3.0);
   fill(h, -1.0 / 3.0);
   CHECK(to_vector(d) == to_vector(h));
-}
-
-}  // namespace
-
-TEST_CASE("cuda/strided copies, casts and fills match the CPU bit for bit") {
-  if (!have_gpu()) return;
-  check_strided_copies();
 }
 
 // The copies' two own kernels (kernels/cuda/copy.cu): runs moved as 16-, 8- or 4-byte words, and
